@@ -1,0 +1,307 @@
+"""Typed, validated experiment configs.
+
+Experiment YAML files (``configs/*.yaml``) hold values; the defaults and the rules live here,
+one documented field each. Configs are validated once, at the entry point, by `load_config`;
+a bad config raises `ConfigError` with one line naming the field and the rule.
+
+Fields the paper does not give (number of RBF centres, the precision floor ζ, the refresh
+period n, the warm-up length, ...) say so in their docstrings.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+from pathlib import Path
+from typing import Annotated, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+PositiveInt = Annotated[int, Field(gt=0)]
+PositiveFloat = Annotated[float, Field(gt=0)]
+
+
+class ConfigError(ValueError):
+    """A config that cannot be used; the message is one line naming the field and the rule."""
+
+
+class _Strict(BaseModel):
+    """Base: unknown keys are errors, types are not coerced from strings, fields are documented."""
+
+    model_config = ConfigDict(
+        extra="forbid", strict=True, frozen=True, use_attribute_docstrings=True
+    )
+
+
+# ----------------------------------------------------------------------------- data
+
+
+class ToyDataConfig(_Strict):
+    """The illustrative experiment's 2-D data set (`geoal.data.toy.make_toy`)."""
+
+    kind: Literal["toy"] = "toy"
+    """Selects the generated toy data set."""
+    n_train: PositiveInt = 3300
+    """Training points (paper: 3.3·10³)."""
+    n_test: PositiveInt = 2000
+    """Test points (paper: 2·10³), drawn from the same distribution as the pool."""
+    n_pool: PositiveInt = 2000
+    """Acquisition-pool points (paper: 2·10³)."""
+    noise: PositiveFloat = 0.08
+    """Standard deviation of the isotropic Gaussian noise around the toy manifolds (not in the paper)."""
+    seed: int = 0
+    """Seed of the data set; fixed across model seeds so that strategies are compared on one data set."""
+
+
+class NpzDataConfig(_Strict):
+    """A user's own data: an .npz with float arrays ``train``, ``test``, ``pool`` of shape (N, D)."""
+
+    kind: Literal["npz"] = "npz"
+    """Selects a user-supplied .npz file."""
+    path: str
+    """Path to the .npz file (relative paths are taken from the working directory)."""
+
+
+class PendulumDataConfig(_Strict):
+    """The image-pendulum data set of the paper's Section pendulum_experiment."""
+
+    kind: Literal["pendulum"] = "pendulum"
+    """Selects the pendulum simulator."""
+    n_images: PositiveInt = 15000
+    """Number of training images T (paper: 15·10³)."""
+    ranges_deg: Annotated[tuple[tuple[float, float], ...], Field(strict=False)] = (
+        (0.0, 150.0),
+        (180.0, 330.0),
+    )
+    """Half-open angle ranges [a, b) in degrees the images are drawn from (paper: R1, R2)."""
+    pixel_noise: PositiveFloat = 0.05
+    """Standard deviation of the Gaussian pixel noise (paper: 0.05)."""
+    seed: int = 0
+    """Seed of the data set."""
+
+
+class PandaDataConfig(_Strict):
+    """The Franka Panda reaching demonstrations of the paper's Section robot_experiment."""
+
+    kind: Literal["panda"] = "panda"
+    """Selects the MuJoCo Panda scene and its scripted demonstrator."""
+    demos_per_target: PositiveInt = 5
+    """Demonstrations per target location (the issue's five)."""
+    rate_hz: PositiveFloat = 1000.0
+    """Recording rate of the joint angles (paper: 1 kHz)."""
+    seed: int = 0
+    """Seed of the demonstrator's variation."""
+
+
+DataConfig = Annotated[
+    ToyDataConfig | NpzDataConfig | PendulumDataConfig | PandaDataConfig,
+    Field(discriminator="kind"),
+]
+
+
+# ----------------------------------------------------------------------------- model
+
+
+class ModelConfig(_Strict):
+    """IWAE architecture (paper appendix tables) and the RBF precision head."""
+
+    x_dim: PositiveInt = 2
+    """Observation dimension N_x (toy 2, pendulum 256, robot 7)."""
+    z_dim: PositiveInt = 2
+    """Latent dimension N_z (2 in every experiment of the paper)."""
+    encoder_hidden: PositiveInt = 512
+    """Width of the encoder's tanh layers (paper: 512)."""
+    encoder_layers: PositiveInt = 2
+    """Number of encoder tanh layers (paper: 2)."""
+    decoder: Literal["mlp", "residual"] = "mlp"
+    """Decoder-mean network: tanh MLP (toy) or residual tanh network (pendulum, robot)."""
+    decoder_hidden: PositiveInt = 512
+    """Width of the decoder-mean network (toy 512, pendulum 128, robot 64)."""
+    decoder_layers: PositiveInt = 2
+    """Hidden layers of the MLP, or residual blocks of the residual net (toy 2, others 10)."""
+    mean_activation: Literal["softplus", "sigmoid", "identity"] = "softplus"
+    """Output activation of the decoder mean (toy/robot softplus, pendulum sigmoid)."""
+    n_centres: PositiveInt = 64
+    """Number of RBF centres (K-means clusters). Not given in the paper."""
+    zeta: PositiveFloat = 1e-2
+    """Precision floor ζ in ψ(z) = W v(z) + ζ; caps σ at ζ^-1/2 far from the data.
+    Not in the paper's formula (it leaves the floor implicit): a named deviation."""
+    rbf_distance: Literal["squared", "norm"] = "squared"
+    """d(z, c) in v_k = exp(-λ_k d): squared distance (default, as Arvanitidis et al.) or the
+    paper's plain norm, smoothed at zero as sqrt(‖z − c‖² + ε²)."""
+    rbf_norm_eps: PositiveFloat = 1e-3
+    """ε of the smoothed norm (only for rbf_distance = norm)."""
+    bandwidth: Literal["paper", "cluster_spread"] = "paper"
+    """λ_k rule: the paper's α·(mean_i ‖c_k − c_i‖)⁻², or Arvanitidis et al.'s
+    α·(mean spread of cluster k)⁻²."""
+    alpha: PositiveFloat = 1.0
+    """Bandwidth scale α used during training; recalibrated afterwards (paper eq. upal)."""
+
+
+# ----------------------------------------------------------------------------- training
+
+
+class TrainConfig(_Strict):
+    """Optimisation (paper appendix tables) and the two-phase training recipe."""
+
+    lr: PositiveFloat = 2e-3
+    """Adam learning rate (toy 2e-3, pendulum 1e-4, robot 5e-4)."""
+    batch_size: PositiveInt = 150
+    """Mini-batch size (toy 150, pendulum 32, robot 150)."""
+    n_importance: PositiveInt = 5
+    """Importance samples K of the IWAE bound (toy 5, pendulum 5, robot 15)."""
+    warmup_steps: Annotated[int, Field(ge=0)] = 1000
+    """Phase 1 steps with a learned global decoder variance, before the RBF head is switched on.
+    Not in the paper: training the RBF head from step 0 collapses (see geoal.model.training)."""
+    rbf_steps: PositiveInt = 1000
+    """Phase 2 steps with the RBF precision head, trained jointly with the networks (paper)."""
+    centre_refresh_every: PositiveInt = 250
+    """Refresh the RBF centres by K-means every n phase-2 steps (the paper's n; value not given)."""
+    lr_decay_fraction: Annotated[float, Field(ge=0, le=1)] = 0.3
+    """Fraction of each phase over which the learning rate decays linearly (not in the paper)."""
+    lr_final_factor: Annotated[float, Field(gt=0, le=1)] = 0.05
+    """Learning rate at the end of the decay, as a fraction of lr."""
+    init_std_fraction: PositiveFloat = 0.2
+    """Initial global decoder std as a fraction of the data's per-dimension std (start low)."""
+    max_retries: Annotated[int, Field(ge=0)] = 2
+    """Retrainings from a derived seed when a training fails (see failure_mse_ratio)."""
+    failure_mse_ratio: PositiveFloat = 0.5
+    """A training whose reconstruction MSE exceeds this fraction of the data variance failed."""
+    progress_bar: bool = False
+    """Show Lightning's progress bar while training."""
+
+
+class CalibrationConfig(_Strict):
+    """α calibration after training (paper eq. upal)."""
+
+    alpha_min: PositiveFloat = 1e-3
+    """Lower end of the log grid scanned for a crossing."""
+    alpha_max: PositiveFloat = 1e3
+    """Upper end of the log grid scanned for a crossing."""
+    n_grid: Annotated[int, Field(ge=3)] = 49
+    """Points of the log grid."""
+    rtol: PositiveFloat = 1e-3
+    """Relative tolerance on |max‖J_σ‖ − max‖J_μ‖| / max‖J_μ‖."""
+    max_bisections: PositiveInt = 100
+    """Bisection steps (in log α) after the scan."""
+
+    @model_validator(mode="after")
+    def _range(self) -> CalibrationConfig:
+        if not self.alpha_min < self.alpha_max:
+            raise ValueError("alpha_min must be smaller than alpha_max")
+        return self
+
+
+# ----------------------------------------------------------------------------- experiment
+
+
+class ExperimentConfig(_Strict):
+    """One experiment: data, model, training and calibration."""
+
+    name: Annotated[str, Field(min_length=1)]
+    """Experiment name (also the MLflow experiment name)."""
+    seed: int = 0
+    """Seed of model initialisation and training (seeded once, at the entry point)."""
+    data: DataConfig = ToyDataConfig()
+    """Which data set, and its parameters."""
+    model: ModelConfig = ModelConfig()
+    """IWAE architecture."""
+    train: TrainConfig = TrainConfig()
+    """Optimisation."""
+    calibration: CalibrationConfig = CalibrationConfig()
+    """α calibration."""
+
+    def digest(self) -> str:
+        """A short, stable hash of the resolved config (for file names and cache keys)."""
+        blob = json.dumps(self.model_dump(mode="json"), sort_keys=True).encode()
+        return hashlib.sha256(blob).hexdigest()[:12]
+
+
+# ----------------------------------------------------------------------------- loading
+
+
+class _Loader(yaml.SafeLoader):
+    """YAML 1.1 reads ``1e-3`` as a string (it wants ``1.0e-3``); read it as a float."""
+
+
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+    list("-+0123456789"),
+)
+
+
+def _yaml(text: str):
+    return yaml.load(text, Loader=_Loader)  # noqa: S506 — a SafeLoader subclass
+
+
+def _set_path(tree: dict, dotted: str, value: object) -> None:
+    keys = dotted.split(".")
+    node = tree
+    for i, key in enumerate(keys[:-1]):
+        child = node.setdefault(key, {})
+        if not isinstance(child, dict):
+            raise ConfigError(f"--set {dotted}: '{'.'.join(keys[: i + 1])}' is not a section")
+        node = child
+    node[keys[-1]] = value
+
+
+def parse_override(text: str) -> tuple[str, object]:
+    """Split ``a.b=value``; the value is parsed as YAML (``1e-3`` → float, ``[1, 2]`` → list)."""
+    key, sep, raw = text.partition("=")
+    if not sep or not key.strip():
+        raise ConfigError(f"--set {text!r}: expected KEY=VALUE, e.g. --set train.lr=1e-3")
+    try:
+        value = _yaml(raw) if raw.strip() else ""
+    except yaml.YAMLError:
+        value = raw
+    return key.strip(), value
+
+
+def _one_line(err: ValidationError, source: str) -> str:
+    first = err.errors()[0]
+    loc = ".".join(str(p) for p in first["loc"] if not str(p).endswith("Config"))
+    loc = loc or "(top level)"
+    msg = first["msg"]
+    got = first.get("input")
+    extra = f" (got {got!r})" if first["type"] != "missing" and not isinstance(got, dict) else ""
+    more = f"; and {len(err.errors()) - 1} more" if len(err.errors()) > 1 else ""
+    return f"{source}: {loc}: {msg}{extra}{more}"
+
+
+def config_from_dict(tree: dict, source: str = "config") -> ExperimentConfig:
+    """Validate a nested dict into an `ExperimentConfig`; raises `ConfigError`."""
+    try:
+        return ExperimentConfig.model_validate(tree)
+    except ValidationError as err:
+        raise ConfigError(_one_line(err, source)) from None
+
+
+def load_config(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> ExperimentConfig:
+    """Read a YAML experiment file, apply ``--set a.b=value`` overrides, validate.
+
+    Args:
+        path: The YAML file.
+        overrides: Items of the form ``a.b=value``.
+
+    Returns:
+        The validated config.
+
+    Raises:
+        ConfigError: one line naming the file, the field and the rule.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: no such config file (see configs/ for the shipped ones)")
+    try:
+        tree = _yaml(path.read_text()) or {}
+    except yaml.YAMLError as err:
+        raise ConfigError(f"{path}: not valid YAML ({err.__class__.__name__})") from None
+    if not isinstance(tree, dict):
+        raise ConfigError(f"{path}: the top level must be a mapping of sections")
+    for item in overrides:
+        key, value = parse_override(item)
+        _set_path(tree, key, value)
+    return config_from_dict(tree, source=str(path))

@@ -1,0 +1,30 @@
+"""The IWAE with an RBF-network decoder variance (paper Sections methods-iwae, methods-geodesic).
+
+Public API:
+    iwae_bound                  the bound, (K, B) terms → (B,)
+    IWAE                        encoder / decoder / embedding
+    train_iwae, TrainResult     two-phase Lightning training with failure retries
+    calibrate_alpha             α calibration (paper eq. upal)
+    save_model, load_model      weights + architecture, loaded with weights_only=True
+"""
+
+from geoal.model.bound import iwae_bound, log_normal_diag, log_standard_normal
+from geoal.model.calibration import AlphaCalibration, CalibrationError, calibrate_alpha
+from geoal.model.iwae import IWAE, CheckpointError, load_model, reconstruction_error, save_model
+from geoal.model.training import TrainResult, train_iwae
+
+__all__ = [
+    "iwae_bound",
+    "log_normal_diag",
+    "log_standard_normal",
+    "IWAE",
+    "reconstruction_error",
+    "save_model",
+    "load_model",
+    "CheckpointError",
+    "calibrate_alpha",
+    "AlphaCalibration",
+    "CalibrationError",
+    "train_iwae",
+    "TrainResult",
+]

@@ -1,0 +1,105 @@
+"""Figures, each a pure function of arrays returning a matplotlib Figure (no I/O, no model).
+
+Uses the non-interactive Agg canvas; save with ``fig.savefig(path)``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+
+
+def reconstructions(
+    train: np.ndarray,
+    recon: np.ndarray,
+    test: np.ndarray | None = None,
+    title: str = "Training data and reconstructions",
+) -> Figure:
+    """Observation space (first two coordinates): training data, their reconstructions
+    μ(m(x)) and, optionally, the test data.
+
+    Args:
+        train: (N, D) training data.
+        recon: (N, D) reconstructions of the training data.
+        test: (M, D) test data, drawn behind.
+    """
+    fig, ax = plt.subplots(figsize=(5.5, 4.5), constrained_layout=True)
+    if test is not None:
+        ax.scatter(test[:, 0], test[:, 1], s=4, c="0.75", label="test", rasterized=True)
+    kw = {"s": 4, "alpha": 0.5, "rasterized": True}
+    ax.scatter(train[:, 0], train[:, 1], c="tab:blue", label="training", **kw)
+    ax.scatter(recon[:, 0], recon[:, 1], c="tab:orange", label="reconstruction", **kw)
+    ax.set(xlabel="$x_1$", ylabel="$x_2$", title=title, aspect="equal")
+    ax.legend(loc="upper right", markerscale=3, fontsize=8)
+    return fig
+
+
+def latent_mf_map(
+    xs: np.ndarray,
+    ys: np.ndarray,
+    log_mf: np.ndarray,
+    latents: np.ndarray | None = None,
+    curves: Sequence[np.ndarray] = (),
+    curve_labels: Sequence[str] = (),
+    latent_colors: np.ndarray | None = None,
+    title: str = "log magnification factor",
+) -> Figure:
+    """The paper's greyscale MF map: log MF over a latent grid (dark = high), with training
+    latents and curves (e.g. geodesics) on top.
+
+    Args:
+        xs: (nx,) grid abscissae.
+        ys: (ny,) grid ordinates.
+        log_mf: (ny, nx) log MF at the grid points.
+        latents: (N, 2) training latents (encoder means), drawn as points.
+        curves: each (T, 2), drawn as lines with their end points marked.
+        curve_labels: legend labels of the curves.
+        latent_colors: (N,) values to colour the latents by (e.g. a true angle).
+    """
+    fig, ax = plt.subplots(figsize=(5.5, 4.5), constrained_layout=True)
+    mesh = ax.pcolormesh(xs, ys, log_mf, cmap="Greys", shading="auto", rasterized=True)
+    fig.colorbar(mesh, ax=ax, label="log MF")
+    if latents is not None:
+        kw = {"c": latent_colors, "cmap": "viridis"} if latent_colors is not None else {"c": "tab:blue"}
+        ax.scatter(latents[:, 0], latents[:, 1], s=2, alpha=0.4, rasterized=True, **kw)
+    labels = list(curve_labels) + [None] * (len(curves) - len(curve_labels))
+    for curve, label in zip(curves, labels, strict=True):
+        (line,) = ax.plot(curve[:, 0], curve[:, 1], lw=2, label=label)
+        ax.plot(curve[[0, -1], 0], curve[[0, -1], 1], "o", color=line.get_color(), ms=5)
+    if any(labels):
+        ax.legend(loc="upper right", fontsize=8)
+    ax.set(xlabel="$z_1$", ylabel="$z_2$", title=title, xlim=(xs[0], xs[-1]), ylim=(ys[0], ys[-1]))
+    return fig
+
+
+def mf_profile(
+    t: np.ndarray,
+    mf: np.ndarray,
+    tau: float | None = None,
+    labels: Sequence[str] | None = None,
+    title: str = "MF along the trajectory",
+) -> Figure:
+    """MF along one or more curves against their parameter, with the threshold τ as a line
+    (the paper's "MF during the trajectory execution").
+
+    Args:
+        t: (T,) curve parameter in [0, 1], or (C, T) one row per curve.
+        mf: (T,) or (C, T) MF values.
+        tau: threshold drawn as a dashed line.
+        labels: one per curve.
+    """
+    t2, mf2 = np.atleast_2d(t), np.atleast_2d(mf)
+    fig, ax = plt.subplots(figsize=(5.5, 3.2), constrained_layout=True)
+    for i in range(mf2.shape[0]):
+        ax.plot(t2[min(i, len(t2) - 1)], mf2[i], lw=1.5, label=labels[i] if labels else None)
+    if tau is not None:
+        ax.axhline(tau, color="tab:red", ls="--", lw=1, label=f"τ = {tau:.3g}")
+    ax.set(xlabel="t (fraction of the curve)", ylabel="MF", title=title, yscale="log")
+    ax.legend(fontsize=8)
+    return fig

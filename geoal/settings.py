@@ -1,0 +1,48 @@
+"""Offline, tidy process defaults — the one place they are set.
+
+`apply_defaults()` runs when `geoal` is imported, before Prefect or MLflow are imported by
+anything in geoal, so that:
+
+* telemetry is off (``DO_NOT_TRACK``, ``MLFLOW_DISABLE_TELEMETRY``,
+  ``PREFECT_SERVER_ANALYTICS_ENABLED``; the string ``true``/``false`` as those tools expect);
+* Prefect keeps its state under the project (``PREFECT_HOME=<project>/.prefect``);
+* MLflow writes to ``sqlite:///<project>/mlruns/mlflow.db`` with artifacts under ``mlruns/``.
+
+A variable the user has already set always wins (``os.environ.setdefault``).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+#: The project root: the folder holding pyproject.toml when geoal is installed in editable mode,
+#: otherwise the current working directory.
+_PKG_PARENT = Path(__file__).resolve().parent.parent
+PROJECT_ROOT = _PKG_PARENT if (_PKG_PARENT / "pyproject.toml").exists() else Path.cwd()
+
+MLRUNS_DIR = PROJECT_ROOT / "mlruns"
+OUTPUTS_DIR = PROJECT_ROOT / "outputs"
+
+_DEFAULTS = {
+    "DO_NOT_TRACK": "true",
+    "MLFLOW_DISABLE_TELEMETRY": "true",
+    "PREFECT_SERVER_ANALYTICS_ENABLED": "false",
+    "PREFECT_HOME": str(PROJECT_ROOT / ".prefect"),
+}
+
+
+def apply_defaults() -> None:
+    """Set the offline defaults in ``os.environ`` unless the user set them already."""
+    for key, value in _DEFAULTS.items():
+        os.environ.setdefault(key, value)
+
+
+def mlflow_tracking_uri() -> str:
+    """The MLflow tracking URI: ``MLFLOW_TRACKING_URI`` if set, else the project's sqlite store."""
+    return os.environ.get("MLFLOW_TRACKING_URI") or f"sqlite:///{MLRUNS_DIR / 'mlflow.db'}"
+
+
+def mlflow_artifact_root() -> str:
+    """Where new experiments put their artifacts when the project's default store is used."""
+    return (MLRUNS_DIR / "artifacts").as_uri()

@@ -1,0 +1,76 @@
+"""Configs: every shipped file validates; each kind of bad config names its field."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from geoal.config import ConfigError, load_config
+
+CONFIGS = sorted(Path(__file__).resolve().parent.parent.glob("configs/*.yaml"))
+
+
+@pytest.mark.parametrize("path", CONFIGS, ids=lambda p: p.name)
+def test_shipped_configs_validate(path):
+    cfg = load_config(path)
+    assert cfg.name
+
+
+def test_paper_tables_are_carried():
+    toy, pend, panda = (load_config(f"configs/{n}.yaml") for n in ("toy", "pendulum", "panda"))
+    assert (toy.train.lr, toy.train.n_importance, toy.train.batch_size) == (2e-3, 5, 150)
+    assert (pend.train.lr, pend.train.n_importance, pend.train.batch_size) == (1e-4, 5, 32)
+    assert (panda.train.lr, panda.train.n_importance, panda.train.batch_size) == (5e-4, 15, 150)
+    assert (pend.model.decoder, pend.model.decoder_layers, pend.model.decoder_hidden) == (
+        "residual", 10, 128)
+    assert (panda.model.decoder_layers, panda.model.decoder_hidden, panda.model.x_dim) == (10, 64, 7)
+    assert pend.model.mean_activation == "sigmoid" and panda.model.mean_activation == "softplus"
+
+
+def _write(tmp_path, text: str) -> Path:
+    p = tmp_path / "c.yaml"
+    p.write_text(text)
+    return p
+
+
+@pytest.mark.parametrize(
+    ("text", "overrides", "needle"),
+    [
+        ("name: x\ntrain: {lrate: 0.1}\n", [], "train.lrate: Extra inputs are not permitted"),
+        ("name: x\ntrain: {lr: fast}\n", [], "train.lr: Input should be a valid number"),
+        ("name: x\ntrain: {lr: -1.0}\n", [], "train.lr: Input should be greater than 0"),
+        ("name: x\n", ["train.n_importance=0"], "train.n_importance: Input should be greater than 0"),
+        ("name: x\n", ["model.decoder=cnn"], "model.decoder: Input should be 'mlp' or 'residual'"),
+        ("name: x\n", ["train.batch_size=2.5"], "train.batch_size: Input should be a valid integer"),
+        ("name: x\n", ["calibration.alpha_min=10.0", "calibration.alpha_max=1.0"],
+         "alpha_min must be smaller than alpha_max"),
+        ("train: {}\n", [], "name: Field required"),
+        ("name: x\n", ["trainlr"], "expected KEY=VALUE"),
+    ],
+)
+def test_bad_config_names_the_field(tmp_path, text, overrides, needle):
+    with pytest.raises(ConfigError) as info:
+        load_config(_write(tmp_path, text), overrides)
+    message = str(info.value)
+    assert needle in message and "\n" not in message
+
+
+def test_overrides_are_typed(tmp_path):
+    cfg = load_config(_write(tmp_path, "name: x\n"), ["train.lr=1e-3", "model.n_centres=10"])
+    assert cfg.train.lr == 1e-3 and cfg.model.n_centres == 10
+
+
+def test_cli_bad_config_one_line_no_traceback_nothing_written(tmp_path):
+    out = tmp_path / "out"
+    bad = _write(tmp_path, "name: x\nmodel: {zeta: 0}\n")
+    proc = subprocess.run(
+        [sys.executable, "-m", "geoal.cli", "demo", str(bad), "--out", str(out)],
+        capture_output=True, text=True, timeout=120,
+    )
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "model.zeta: Input should be greater than 0" in lines[0]
+    assert "Traceback" not in proc.stderr and not out.exists()

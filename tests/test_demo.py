@@ -1,0 +1,30 @@
+"""Smoke run of the demo entry point on a tiny budget (the real command, in a subprocess)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+from geoal.model import load_model
+
+TINY = ["--set", "train.warmup_steps=60", "--set", "train.rbf_steps=60",
+        "--set", "model.encoder_hidden=32", "--set", "model.decoder_hidden=32",
+        "--set", "model.n_centres=16", "--set", "data.n_train=600"]
+
+
+def test_demo_writes_its_figures_model_and_summary(tmp_path):
+    out = tmp_path / "demo"
+    proc = subprocess.run(
+        [sys.executable, "-m", "geoal.cli", "demo", "configs/toy-quick.yaml", "--out", str(out), *TINY],
+        capture_output=True, text=True, timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr
+    for name in ("reconstructions.png", "latent_mf.png"):
+        data = (out / name).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000, name
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["alpha_residual"] <= 1e-3 and summary["tau"] > 0
+    model, meta = load_model(out / "model.pt")
+    assert meta["alpha"] == summary["alpha"] and float(model.rbf.alpha) == summary["alpha"]
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temp folder left

@@ -1,0 +1,68 @@
+"""Two-phase training: it learns, it is deterministic, the RBF switch does not collapse,
+failed trainings are retried, and models round-trip through a file."""
+
+from __future__ import annotations
+
+import logging
+
+import pytest
+import torch
+
+from geoal.model import CheckpointError, load_model, reconstruction_error, save_model, train_iwae
+from tests.conftest import tiny_config
+
+
+def test_training_lowers_the_negative_bound(trained_toy):
+    result, _ = trained_toy
+    warm = [h["neg_bound"] for h in result.history if h["phase"] == "warmup"]
+    rbf = [h["neg_bound"] for h in result.history if h["phase"] == "rbf"]
+    assert warm[-1] < warm[0] - 1.0
+    assert rbf[-1] < warm[0] - 1.0
+
+
+def test_switch_to_rbf_does_not_collapse(trained_toy):
+    """Collapse = ψ at ζ on the data and a reconstruction no better than the data mean."""
+    result, x = trained_toy
+    model = result.model
+    assert model.variance == "rbf" and not result.failed
+    z = model.encoder_means(x)
+    psi = model.rbf(z)  # (N, D)
+    assert float(psi.detach().median()) > 10 * model.rbf.zeta
+    assert reconstruction_error(model, x) < 0.1 * float(x.var(0).mean())
+
+
+def test_same_seed_same_weights(toy_data):
+    x = torch.as_tensor(toy_data.train[:600])
+    cfg = tiny_config(warmup_steps=30, rbf_steps=30, centre_refresh_every=10)
+    a, b = train_iwae(cfg, x, seed=7), train_iwae(cfg, x, seed=7)
+    c = train_iwae(cfg, x, seed=8)
+    sa, sb, sc = a.model.state_dict(), b.model.state_dict(), c.model.state_dict()
+    assert all(torch.equal(sa[k], sb[k]) for k in sa)
+    assert not all(torch.equal(sa[k], sc[k]) for k in sa)
+
+
+def test_failed_training_is_retried_and_reported(toy_data, caplog):
+    x = torch.as_tensor(toy_data.train[:300])
+    cfg = tiny_config(warmup_steps=5, rbf_steps=5, failure_mse_ratio=1e-9, max_retries=2)
+    with caplog.at_level(logging.WARNING, logger="geoal.model.training"):
+        result = train_iwae(cfg, x, seed=1)
+    assert result.attempts == 3 and result.failed
+    assert sum("training failed" in r.message for r in caplog.records) == 3
+
+
+def test_save_load_round_trip(trained_toy, tmp_path):
+    result, x = trained_toy
+    path = save_model(result.model, tmp_path / "m.pt", meta={"tau": 1.5})
+    model, meta = load_model(path)
+    assert meta == {"tau": 1.5} and model.variance == "rbf"
+    z = torch.randn(50, 2)
+    torch.testing.assert_close(model.embedding(z), result.model.embedding(z), rtol=0, atol=0)
+
+
+def test_corrupt_model_file_is_a_clear_error(tmp_path):
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a model")
+    with pytest.raises(CheckpointError, match="not a readable geoal model"):
+        load_model(bad)
+    with pytest.raises(CheckpointError, match="no such model file"):
+        load_model(tmp_path / "missing.pt")
