@@ -24,7 +24,8 @@ from geoal import plots
 from geoal.acquisition import threshold
 from geoal.config import ExperimentConfig
 from geoal.data import Dataset
-from geoal.geometry import log_magnification_factor
+from geoal.data.toy import CLUSTERS
+from geoal.geometry import geodesic, log_magnification_factor
 from geoal.model import calibrate_alpha, reconstruction_error, save_model, train_iwae
 
 log = logging.getLogger(__name__)
@@ -48,6 +49,19 @@ def latent_grid(
     return xs, ys, torch.stack([gx.flatten(), gy.flatten()], 1)
 
 
+def demo_end_points(model, dataset: Dataset, z_train: torch.Tensor):
+    """End points of the demo's geodesic: for the toy data, the latents of the two cluster
+    centres (the transition between them); otherwise the training latents at both ends of the
+    first principal axis."""
+    if dataset.train_region is not None and dataset.dim == 2:
+        z = model.encoder_means(torch.as_tensor(CLUSTERS, dtype=torch.float32))
+        return z[0], z[1]
+    centred = z_train - z_train.mean(0)
+    axis = torch.linalg.svd(centred, full_matrices=False).Vh[0]
+    proj = centred @ axis
+    return z_train[proj.argmin()], z_train[proj.argmax()]
+
+
 def run_demo(cfg: ExperimentConfig, dataset: Dataset, out: Path) -> dict:
     """Train, calibrate, draw; write everything into ``out``. Returns the summary."""
     if cfg.model.z_dim != 2:
@@ -68,6 +82,9 @@ def run_demo(cfg: ExperimentConfig, dataset: Dataset, out: Path) -> dict:
         log_mf_grid = log_magnification_factor(model.embedding, grid).view(len(ys), len(xs))
         recon = model.decoder_mean(z_train)
 
+    z0, z1 = demo_end_points(model, dataset, z_train)
+    geo = geodesic(model.embedding, z0, z1, latents=z_train)
+
     summary = {
         "config": cfg.model_dump(mode="json"),
         "train_seconds": round(result.seconds, 2),
@@ -81,6 +98,11 @@ def run_demo(cfg: ExperimentConfig, dataset: Dataset, out: Path) -> dict:
         "alpha_crossings": calib.n_crossings,
         "tau": tau,
         "mf_train_median": float(log_mf_train.exp().median()),
+        "geodesic": {
+            "z0": z0.tolist(), "z1": z1.tolist(), "method": geo.method, "length": geo.length,
+            "start_length": geo.start_length, "max_mf": geo.max_mf, "max_mf_over_tau": geo.max_mf / tau,
+            "mf_spacing": geo.mf_spacing, "seconds": round(geo.seconds, 3),
+        },
     }
     figures = {
         "reconstructions.png": plots.reconstructions(
@@ -88,7 +110,11 @@ def run_demo(cfg: ExperimentConfig, dataset: Dataset, out: Path) -> dict:
             title=f"{cfg.name}: training data and reconstructions"),
         "latent_mf.png": plots.latent_mf_map(
             xs.numpy(), ys.numpy(), log_mf_grid.numpy(), z_train.numpy(),
-            title=f"{cfg.name}: log MF, training latents"),
+            curves=[geo.points.numpy()], curve_labels=["geodesic"],
+            title=f"{cfg.name}: log MF, training latents, a geodesic"),
+        "mf_profile.png": plots.mf_profile(
+            geo.t.numpy(), geo.mf.numpy(), tau, labels=["geodesic"],
+            title=f"{cfg.name}: MF along the geodesic (spacing {geo.mf_spacing:.2g})"),
     }
     summary["seconds"] = round(time.perf_counter() - t0, 2)
     _write_folder(out, figures, model, summary)

@@ -20,7 +20,7 @@ def test_demo_writes_its_figures_model_and_summary(tmp_path):
         capture_output=True, text=True, timeout=300,
     )
     assert proc.returncode == 0, proc.stderr
-    for name in ("reconstructions.png", "latent_mf.png"):
+    for name in ("reconstructions.png", "latent_mf.png", "mf_profile.png"):
         data = (out / name).read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000, name
     summary = json.loads((out / "summary.json").read_text())

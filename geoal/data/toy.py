@@ -32,7 +32,7 @@ REGION_NAMES = {REST: "rest", MISSING: "missing", TRANSITION: "transition"}
 _ARC_CENTRE = np.array([4.0, 2.4])
 _ARC_RADIUS = 2.4
 _GAP = (0.35 * np.pi, 0.65 * np.pi)
-_CLUSTERS = np.array([[2.0, 1.0], [6.0, 1.0]])
+CLUSTERS = np.array([[2.0, 1.0], [6.0, 1.0]])
 _CLUSTER_STD = 0.2
 _TRANSITION_X = (2.5, 5.5)
 
@@ -75,10 +75,10 @@ def _sample(n: int, weights: np.ndarray, noise: float, with_gap: bool, rng: np.r
         lab[np.flatnonzero(arc)[in_gap]] = MISSING
         for c in (1, 2):
             sel = comp == c
-            pts[sel] = _CLUSTERS[c - 1] + _CLUSTER_STD * rng.standard_normal((sel.sum(), 2))
+            pts[sel] = CLUSTERS[c - 1] + _CLUSTER_STD * rng.standard_normal((sel.sum(), 2))
         tr = comp == 3
         x = rng.uniform(*_TRANSITION_X, size=tr.sum())
-        pts[tr] = np.stack([x, _CLUSTERS[0, 1] + noise * rng.standard_normal(tr.sum())], 1)
+        pts[tr] = np.stack([x, CLUSTERS[0, 1] + noise * rng.standard_normal(tr.sum())], 1)
         lab[tr] = TRANSITION
         keep = (pts > 0).all(1)
         if with_gap:

@@ -1,9 +1,13 @@
 """Riemannian geometry of a latent space under a differentiable map f: (B, d) → (B, D).
 
-Imports torch only. Public API (stable names, see DESIGN.md):
-    jacobian, metric_tensor, log_magnification_factor, magnification_factor
+Imports torch only (and scipy for the graph solver). Public API (stable names, see DESIGN.md):
+    jacobian, metric_tensor, log_magnification_factor, magnification_factor   (metric.py)
+    curve_length, curve_energy, resample                                      (curve.py)
+    geodesic, Geodesic, GeodesicOptions, GeodesicError                        (geodesic.py)
 """
 
+from geoal.geometry.curve import curve_energy, curve_length, resample, straight_line
+from geoal.geometry.geodesic import Geodesic, GeodesicError, GeodesicOptions, geodesic
 from geoal.geometry.metric import (
     jacobian,
     log_magnification_factor,
@@ -11,4 +15,17 @@ from geoal.geometry.metric import (
     metric_tensor,
 )
 
-__all__ = ["jacobian", "metric_tensor", "log_magnification_factor", "magnification_factor"]
+__all__ = [
+    "jacobian",
+    "metric_tensor",
+    "log_magnification_factor",
+    "magnification_factor",
+    "curve_length",
+    "curve_energy",
+    "resample",
+    "straight_line",
+    "geodesic",
+    "Geodesic",
+    "GeodesicOptions",
+    "GeodesicError",
+]

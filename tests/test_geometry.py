@@ -1,0 +1,167 @@
+"""Geometry against oracles: torch.autograd Jacobians, linear maps, and the unit sphere."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+from torch.autograd.functional import jacobian as autograd_jacobian
+
+from geoal.acquisition import threshold
+from geoal.geometry import (
+    GeodesicError,
+    GeodesicOptions,
+    curve_length,
+    geodesic,
+    jacobian,
+    log_magnification_factor,
+    magnification_factor,
+    metric_tensor,
+    resample,
+    straight_line,
+)
+
+METHODS = ["graph+discrete", "discrete", "nn", "graph"]
+
+
+def _mlp(d: int, D: int, seed: int) -> torch.nn.Module:
+    torch.manual_seed(seed)
+    return torch.nn.Sequential(
+        torch.nn.Linear(d, 16), torch.nn.Tanh(), torch.nn.Linear(16, 16), torch.nn.Softplus(),
+        torch.nn.Linear(16, D),
+    ).double()
+
+
+@pytest.mark.parametrize(("d", "D", "seed"), [(2, 5, 0), (2, 40, 1), (3, 2, 2)])
+def test_jacobian_matches_autograd(d, D, seed):
+    f = _mlp(d, D, seed)
+    z = torch.randn(17, d, dtype=torch.float64)
+    ours = jacobian(f, z)
+    ref = torch.stack([autograd_jacobian(lambda v: f(v[None])[0], zi) for zi in z])  # (B, D, d)
+    torch.testing.assert_close(ours, ref, atol=1e-10, rtol=0)
+    torch.testing.assert_close(jacobian(f, z, chunk_size=5), ours, atol=1e-14, rtol=0)
+
+
+A = torch.tensor([[2.0, 0.5], [-1.0, 1.5], [0.3, -0.7]], dtype=torch.float64)
+
+
+def linear(z: torch.Tensor) -> torch.Tensor:
+    return z @ A.T
+
+
+def test_linear_map_metric_and_mf():
+    z = torch.randn(50, 2, dtype=torch.float64) * 10
+    G = metric_tensor(linear, z)
+    torch.testing.assert_close(G, (A.T @ A).expand(50, 2, 2), atol=1e-12, rtol=0)
+    mf = magnification_factor(linear, z, eps=0.0)
+    torch.testing.assert_close(mf, torch.sqrt(torch.det(A.T @ A)).expand(50), atol=1e-12, rtol=0)
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_linear_map_geodesic_is_the_straight_line(method):
+    z0 = torch.tensor([-1.0, 0.5], dtype=torch.float64)
+    z1 = torch.tensor([1.5, -0.8], dtype=torch.float64)
+    geo = geodesic(linear, z0, z1, method=method, n_points=16)
+    expect = float((A @ (z1 - z0)).norm())
+    assert geo.length == pytest.approx(expect, rel=1e-6)
+    # every point on the segment z0 → z1
+    u = (z1 - z0) / (z1 - z0).norm()
+    rel = geo.points - z0
+    off = (rel - (rel @ u)[:, None] * u).norm(dim=1)
+    assert float(off.max()) < 1e-4
+    assert torch.equal(geo.points[0], z0) and torch.equal(geo.points[-1], z1)
+
+
+def sphere(z: torch.Tensor) -> torch.Tensor:
+    """f(θ, φ) = (sin θ cos φ, sin θ sin φ, cos θ), the unit sphere.
+
+    ∂f/∂θ = (cos θ cos φ, cos θ sin φ, −sin θ), ∂f/∂φ = (−sin θ sin φ, sin θ cos φ, 0): the two
+    columns are orthogonal with norms 1 and sin θ, so G = diag(1, sin²θ) and MF = sin θ.
+    Geodesics are great circles: d = arccos(cos θ0 cos θ1 + sin θ0 sin θ1 cos(φ1 − φ0)).
+    """
+    th, ph = z[:, 0], z[:, 1]
+    return torch.stack([th.sin() * ph.cos(), th.sin() * ph.sin(), th.cos()], 1)
+
+
+def _great_circle(z0, z1) -> float:
+    c = math.cos(z0[0]) * math.cos(z1[0]) + math.sin(z0[0]) * math.sin(z1[0]) * math.cos(z1[1] - z0[1])
+    return math.acos(c)
+
+
+def test_sphere_metric_and_mf_match_closed_form():
+    z = torch.stack([torch.rand(100) * 2.8 + 0.15, torch.rand(100) * 6 - 3], 1).double()
+    G = metric_tensor(sphere, z)
+    expect = torch.zeros(100, 2, 2, dtype=torch.float64)
+    expect[:, 0, 0], expect[:, 1, 1] = 1.0, z[:, 0].sin() ** 2
+    torch.testing.assert_close(G, expect, atol=1e-12, rtol=0)
+    torch.testing.assert_close(magnification_factor(sphere, z, eps=0.0), z[:, 0].sin(), atol=1e-12, rtol=0)
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_sphere_geodesic_length_is_the_great_circle(method):
+    """From (θ, φ) = (1, −1) to (1, 1): the latent straight line follows a parallel, 7 % longer
+    than the great circle (1.683 vs 1.574)."""
+    z0 = torch.tensor([1.0, -1.0], dtype=torch.float64)
+    z1 = torch.tensor([1.0, 1.0], dtype=torch.float64)
+    geo = geodesic(sphere, z0, z1, method=method, n_points=32)
+    exact = _great_circle(z0.tolist(), z1.tolist())
+    assert curve_length(sphere, resample(straight_line(z0, z1, 2), 1024)) > 1.06 * exact
+    assert geo.length == pytest.approx(exact, rel=0.01)
+    assert geo.length >= exact * (1 - 1e-6)  # nothing is shorter than the geodesic
+    assert geo.max_mf == pytest.approx(float(geo.points[:, 0].sin().max()), rel=1e-3)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_refinement_never_longer_and_energy_non_increasing(seed):
+    f = _mlp(2, 6, seed)
+    z0, z1 = torch.tensor([-2.0, -1.0], dtype=torch.float64), torch.tensor([2.0, 1.5], dtype=torch.float64)
+    line = curve_length(f, resample(straight_line(z0, z1, 2), 1024))
+    for method in ("graph+discrete", "discrete"):
+        geo = geodesic(f, z0, z1, method=method)
+        assert geo.length <= geo.start_length + 1e-12
+        assert geo.length <= line + 1e-12
+        trace = geo.energy_trace
+        assert all(b <= a * (1 + 1e-12) for a, b in zip(trace, trace[1:], strict=False)), trace
+
+
+def test_mf_spacing_is_reported_and_dense():
+    z0, z1 = torch.tensor([1.0, -1.0], dtype=torch.float64), torch.tensor([1.0, 1.0], dtype=torch.float64)
+    geo = geodesic(sphere, z0, z1, method="discrete", options=GeodesicOptions(mf_points=2001))
+    assert len(geo.mf) == 2001 and geo.t[0] == 0 and geo.t[-1] == pytest.approx(1.0)
+    latent_len = float((geo.points[1:] - geo.points[:-1]).norm(dim=1).sum())
+    assert geo.mf_spacing == pytest.approx(latent_len / 2000, rel=1e-3)
+
+
+def test_disconnected_knn_graph_is_a_clear_error():
+    g = torch.Generator().manual_seed(0)
+    left = torch.randn(30, 2, generator=g, dtype=torch.float64) * 0.1 - 5
+    right = torch.randn(30, 2, generator=g, dtype=torch.float64) * 0.1 + 5
+    with pytest.raises(GeodesicError, match="not connected"):
+        geodesic(linear, left[0], right[0], method="graph", latents=torch.cat([left, right]),
+                 options=GeodesicOptions(graph="knn", knn=3))
+
+
+def test_mf_finite_and_positive_far_away_on_trained_model(trained_toy):
+    result, _ = trained_toy
+    z = torch.tensor([[1e3, 0.0], [0.0, -1e3], [-7e2, 7e2]])
+    log_mf = log_magnification_factor(result.model.embedding, z)
+    assert torch.isfinite(log_mf).all()
+    assert (magnification_factor(result.model.embedding, z) > 0).all()
+
+
+def test_chunked_mf_equals_unchunked(trained_toy):
+    result, x = trained_toy
+    z = result.model.encoder_means(x)
+    a = log_magnification_factor(result.model.embedding, z, chunk_size=97)
+    b = log_magnification_factor(result.model.embedding, z, chunk_size=None)
+    torch.testing.assert_close(a, b, atol=1e-10, rtol=0)
+
+
+def test_threshold_is_mean_plus_std():
+    mf = torch.tensor([1.0, 2.0, 3.0, 10.0])
+    assert threshold(mf) == pytest.approx(4.0 + math.sqrt(12.5))
+    logs = mf.double().log()
+    assert threshold(mf, log_space=True) == pytest.approx(math.exp(logs.mean() + logs.std(unbiased=False)))
+    with pytest.raises(ValueError):
+        threshold(torch.tensor([1.0, -1.0]))
