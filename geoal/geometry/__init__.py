@@ -9,6 +9,7 @@ Imports torch only (and scipy for the graph solver). Public API (stable names, s
 from geoal.geometry.curve import curve_energy, curve_length, resample, straight_line
 from geoal.geometry.geodesic import Geodesic, GeodesicError, GeodesicOptions, geodesic
 from geoal.geometry.metric import (
+    half_logdet_of_jacobian,
     jacobian,
     log_magnification_factor,
     magnification_factor,
@@ -17,6 +18,7 @@ from geoal.geometry.metric import (
 
 __all__ = [
     "jacobian",
+    "half_logdet_of_jacobian",
     "metric_tensor",
     "log_magnification_factor",
     "magnification_factor",

@@ -90,10 +90,16 @@ def half_logdet(G: torch.Tensor, eps: float = METRIC_EPS) -> torch.Tensor:
     return out
 
 
+def half_logdet_of_jacobian(J: torch.Tensor, eps: float = METRIC_EPS) -> torch.Tensor:
+    """½ log det(JᵀJ + εI) from Jacobians (B, D, d), formed in float64: (B,)."""
+    J = J.double()
+    return half_logdet(J.transpose(1, 2) @ J, eps)
+
+
 def log_magnification_factor(
     f: Map,
     z: torch.Tensor,
-    chunk_size: int | None = 4096,
+    chunk_size: int | None = 1024,
     float64: bool = True,
     eps: float = METRIC_EPS,
 ) -> torch.Tensor:

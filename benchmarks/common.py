@@ -1,0 +1,28 @@
+"""Shared by the benchmarks: the trained toy model (trained once, cached under outputs/bench/)."""
+
+from __future__ import annotations
+
+import torch
+
+from geoal import settings
+from geoal.config import load_config
+from geoal.data import make_toy
+from geoal.model import calibrate_alpha, load_model, save_model, train_iwae
+
+CACHE = settings.OUTPUTS_DIR / "bench" / "toy-model.pt"
+
+
+def toy_model():
+    """(model, training latents) of configs/toy-quick.yaml, α calibrated."""
+    cfg = load_config(settings.PROJECT_ROOT / "configs" / "toy-quick.yaml")
+    ds = make_toy(cfg.data.n_train, cfg.data.n_test, cfg.data.n_pool, cfg.data.noise, cfg.data.seed)
+    x = torch.as_tensor(ds.train)
+    if CACHE.exists():
+        model, _ = load_model(CACHE)
+    else:
+        model = train_iwae(cfg, x).model
+        calibrate_alpha(model, model.encoder_means(x), cfg.calibration)
+        save_model(model, CACHE)
+    for p in model.parameters():
+        p.requires_grad_(False)
+    return model, model.encoder_means(x)
