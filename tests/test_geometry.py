@@ -165,3 +165,16 @@ def test_threshold_is_mean_plus_std():
     assert threshold(mf, log_space=True) == pytest.approx(math.exp(logs.mean() + logs.std(unbiased=False)))
     with pytest.raises(ValueError):
         threshold(torch.tensor([1.0, -1.0]))
+
+
+def test_nn_solver_is_deterministic_and_leaves_global_rng_alone():
+    z0, z1 = torch.tensor([1.0, -1.0], dtype=torch.float64), torch.tensor([1.0, 1.0], dtype=torch.float64)
+    opts = GeodesicOptions(nn_steps=50)
+    torch.manual_seed(123)
+    before = torch.rand(1)
+    torch.manual_seed(123)
+    a = geodesic(sphere, z0, z1, method="nn", options=opts)
+    assert torch.equal(torch.rand(1), before)
+    torch.manual_seed(999)
+    b = geodesic(sphere, z0, z1, method="nn", options=opts)
+    assert torch.equal(a.points, b.points)

@@ -58,6 +58,8 @@ class GeodesicOptions:
     """Adam learning rate of ``nn``."""
     nn_width: int = 32
     """Width of the two tanh layers of g_θ in ``nn``."""
+    seed: int = 0
+    """Seed of g_θ's initialisation in ``nn`` (the caller's global RNG is left untouched)."""
     graph: str = "grid"
     """Latent graph of ``graph``: ``grid`` (a box around the ends and the latents) or ``knn``
     (the given latents)."""
@@ -186,7 +188,9 @@ class _CurveNet(nn.Module):
 
 def _nn(f: Map, z0: torch.Tensor, z1: torch.Tensor, n_points: int, opts: GeodesicOptions):
     """The paper's neural-network curve, Adam on the discretised energy."""
-    net = _CurveNet(z0, z1, opts.nn_width)
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(opts.seed)
+        net = _CurveNet(z0, z1, opts.nn_width)
     t = torch.linspace(0, 1, n_points, dtype=z0.dtype)
     opt = torch.optim.Adam(net.parameters(), lr=opts.nn_lr)
     trace: list[float] = []
@@ -206,13 +210,23 @@ def _nn(f: Map, z0: torch.Tensor, z1: torch.Tensor, n_points: int, opts: Geodesi
     return best, opts.nn_steps, trace
 
 
-def _edge_weights(f: Map, a: torch.Tensor, b: torch.Tensor, m: int) -> np.ndarray:
-    """Length under f of the straight edges a_e → b_e, as m chords: (E, d), (E, d) → (E,)."""
-    s = torch.linspace(0, 1, m + 1, dtype=a.dtype).view(1, -1, 1)
-    pts = a.unsqueeze(1) + s * (b - a).unsqueeze(1)  # (E, m+1, d)
+def _edge_weights(
+    f: Map, nodes: torch.Tensor, src: torch.Tensor, dst: torch.Tensor, m: int
+) -> np.ndarray:
+    """Length under f of the straight edges nodes[src] → nodes[dst], as m chords: (E,).
+
+    f is evaluated once per node and once per interior subdivision point of each edge.
+    """
     with torch.no_grad():
-        y = torch.cat([f(c) for c in pts.reshape(-1, a.shape[-1]).split(16384)])
-    y = y.view(len(a), m + 1, -1)
+        y_nodes = torch.cat([f(c) for c in nodes.split(16384)])  # (N, D)
+        a, b = nodes[src], nodes[dst]
+        if m > 1:
+            s = torch.linspace(0, 1, m + 1, dtype=nodes.dtype)[1:-1].view(1, -1, 1)
+            inner = (a.unsqueeze(1) + s * (b - a).unsqueeze(1)).reshape(-1, nodes.shape[-1])
+            y_inner = torch.cat([f(c) for c in inner.split(16384)]).view(len(a), m - 1, -1)
+            y = torch.cat([y_nodes[src].unsqueeze(1), y_inner, y_nodes[dst].unsqueeze(1)], 1)
+        else:
+            y = torch.stack([y_nodes[src], y_nodes[dst]], 1)  # (E, 2, D)
     return (y[:, 1:] - y[:, :-1]).norm(dim=-1).sum(-1).double().numpy()
 
 
@@ -266,7 +280,7 @@ def _graph(
         src = torch.cat([src, torch.full_like(near, N + e)])
         dst = torch.cat([dst, near])
     allnodes = torch.cat([nodes, ends])
-    w = _edge_weights(f, allnodes[src], allnodes[dst], opts.edge_subdivisions)
+    w = _edge_weights(f, allnodes, src, dst, opts.edge_subdivisions)
     w = np.maximum(w, 1e-300)  # scipy drops explicit zeros
     graph = coo_matrix((w, (src.numpy(), dst.numpy())), shape=(N + 2, N + 2)).tocsr()
     dist, pred = dijkstra(graph, directed=False, indices=N, return_predecessors=True)
