@@ -69,9 +69,11 @@ def latent_mf_map(
         kw = {"c": latent_colors, "cmap": "viridis"} if latent_colors is not None else {"c": "tab:blue"}
         ax.scatter(latents[:, 0], latents[:, 1], s=2, alpha=0.4, rasterized=True, **kw)
     labels = list(curve_labels) + [None] * (len(curves) - len(curve_labels))
-    for curve, label in zip(curves, labels, strict=True):
-        (line,) = ax.plot(curve[:, 0], curve[:, 1], lw=2, label=label)
-        ax.plot(curve[[0, -1], 0], curve[[0, -1], 1], "o", color=line.get_color(), ms=5)
+    palette = ["tab:red", "tab:orange", "tab:green", "tab:purple", "tab:cyan", "tab:pink"]
+    for i, (curve, label) in enumerate(zip(curves, labels, strict=True)):
+        color = palette[i % len(palette)]  # never the latents' blue
+        ax.plot(curve[:, 0], curve[:, 1], lw=2, color=color, label=label)
+        ax.plot(curve[[0, -1], 0], curve[[0, -1], 1], "o", color=color, ms=5)
     if any(labels):
         ax.legend(loc="upper right", fontsize=8)
     ax.set(xlabel="$z_1$", ylabel="$z_2$", title=title, xlim=(xs[0], xs[-1]), ylim=(ys[0], ys[-1]))
