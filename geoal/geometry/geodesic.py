@@ -346,10 +346,10 @@ def geodesic(
         curve, iters, trace = _nn(f, z0, z1, n_points, opts)
     else:
         curve = start
-    length = _dense_length(f, curve, opts)
-    if length > start_length:  # never return a curve longer than the one it started from
-        curve, length = start, start_length
     length, t, mf, spacing = _measure(f, curve, opts)
+    if length > start_length:  # never return a curve longer than the one it started from
+        curve = start
+        length, t, mf, spacing = _measure(f, curve, opts)
     with torch.no_grad():
         energy = float(curve_energy(f, curve))
     return Geodesic(
