@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml constraints.txt
 venv: $(STAMP)
 
 demo: $(STAMP)
-	$(PY) -m geoal.cli demo configs/toy-quick.yaml
+	$(PY) -m geoal.cli run configs/toy-quick.yaml
 
 test: $(STAMP)
 	$(PY) -m pytest

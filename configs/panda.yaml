@@ -1,6 +1,7 @@
 # The Franka Panda arm (paper Section robot_experiment, appendix table "franka").
 name: panda
 seed: 0
+flow: panda
 data:
   kind: panda
   demos_per_target: 5

@@ -1,6 +1,7 @@
 # The image pendulum (paper Section pendulum_experiment, appendix table "pendulum").
 name: pendulum
 seed: 0
+flow: pendulum
 data:
   kind: pendulum
   n_images: 15000

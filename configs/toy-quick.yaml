@@ -1,6 +1,9 @@
-# The toy experiment scaled down for the demo: the paper's architecture, fewer steps.
+# The toy comparison scaled down for `make demo` (under 5 minutes on 2 CPU cores): the paper's
+# architecture and k = 10, three strategies (the paper's), two seeds, three rounds, fewer steps.
 name: toy-quick
 seed: 0
+flow: pool
+torch_threads: 2
 data:
   kind: toy
 model:
@@ -13,5 +16,10 @@ train:
   lr: 2.0e-3
   batch_size: 150
   n_importance: 5
-  warmup_steps: 600
-  rbf_steps: 600
+  warmup_steps: 300
+  rbf_steps: 300
+acquisition:
+  strategies: [mf, max_entropy, random]
+  seeds: [0, 1]
+  k: 10
+  rounds: 3

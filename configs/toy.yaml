@@ -1,6 +1,10 @@
-# The illustrative experiment (paper Section toy_experiment, appendix table "toy").
+# The illustrative experiment (paper Section toy_experiment, appendix table "toy"): pool-based
+# active learning, all five strategies, five seeds, k = 10 points per round, 7 rounds.
+# `geoal run configs/toy.yaml` — about an hour on 2 CPU cores (README, "Report").
 name: toy
 seed: 0
+flow: pool
+torch_threads: 2
 data:
   kind: toy
   n_train: 3300
@@ -19,5 +23,10 @@ train:
   lr: 2.0e-3
   batch_size: 150
   n_importance: 5
-  warmup_steps: 1500
-  rbf_steps: 1500
+  warmup_steps: 600
+  rbf_steps: 600
+acquisition:
+  strategies: [mf, max_entropy, random, max_loss, mf_diverse]
+  seeds: [0, 1, 2, 3, 4]
+  k: 10
+  rounds: 7

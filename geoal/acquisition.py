@@ -1,11 +1,26 @@
-"""Acquisition: the threshold τ on the magnification factor (paper Section methods-active-learning).
+"""Acquisition: the threshold τ on the magnification factor and the pool-based strategies
+(paper Section methods-active-learning, eqs. acqfct and upal's threshold).
 
-Imports torch only.
+A strategy scores pool points — higher means "acquire first" — through the encoder mean
+z = m(x); a round takes the top k. Strategies are looked up by name in `STRATEGIES`; a user adds
+one by subclassing `Strategy` and either decorating it with ``@register("name")`` in a module
+the run imports, or naming it in the config as ``module:ClassName`` (no change to the flow).
+
+The model is duck-typed (anything with ``encoder_means``, ``embedding``, ``decoder_std`` and
+``bound``, as `geoal.model.IWAE`), so this module imports torch only.
 """
 
 from __future__ import annotations
 
+import importlib
+import math
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+
 import torch
+
+from geoal.config import AcquisitionConfig, ConfigError
+from geoal.geometry import log_magnification_factor
 
 
 def threshold(mf: torch.Tensor, log_space: bool = False) -> float:
@@ -34,3 +49,153 @@ def threshold(mf: torch.Tensor, log_space: bool = False) -> float:
         v = mf.log()
         return float(torch.exp(v.mean() + v.std(unbiased=False)))
     return float(mf.mean() + mf.std(unbiased=False))
+
+
+# ----------------------------------------------------------------------------- strategies
+
+
+class Strategy(ABC):
+    """Scores a batch of pool points; `select` takes the top k.
+
+    Args:
+        cfg: the acquisition settings (strategies read their own knobs from it).
+    """
+
+    name: str = ""
+
+    def __init__(self, cfg: AcquisitionConfig | None = None):
+        self.cfg = cfg or AcquisitionConfig()
+
+    @abstractmethod
+    def score(self, model, x: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
+        """(B, D) pool points → (B,) float64 scores, higher = acquire first."""
+
+    def select(
+        self, model, x: torch.Tensor, k: int, generator: torch.Generator
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The k best of ``x`` (N, D): indices into x (k,) and their scores (k,).
+
+        Ties are broken by the lower index (a stable sort), so a selection is reproducible.
+        """
+        scores = score_all(self, model, x, generator)
+        order = torch.argsort(scores, descending=True, stable=True)[:k]
+        return order, scores[order]
+
+
+def score_all(
+    strategy: Strategy, model, x: torch.Tensor, generator: torch.Generator, chunk_size: int = 4096
+) -> torch.Tensor:
+    """Scores of the whole pool, in chunks: (N, D) → (N,) float64."""
+    with torch.no_grad():
+        parts = [strategy.score(model, part, generator) for part in x.split(chunk_size)]
+    return torch.cat(parts).to(torch.float64)
+
+
+STRATEGIES: dict[str, type[Strategy]] = {}
+"""The strategy registry: name → `Strategy` subclass."""
+
+
+def register(name: str) -> Callable[[type[Strategy]], type[Strategy]]:
+    """Class decorator adding a `Strategy` subclass to `STRATEGIES` under ``name``."""
+
+    def add(cls: type[Strategy]) -> type[Strategy]:
+        if name in STRATEGIES and STRATEGIES[name] is not cls:
+            raise ValueError(f"a strategy named {name!r} is already registered")
+        cls.name = name
+        STRATEGIES[name] = cls
+        return cls
+
+    return add
+
+
+@register("mf")
+class MagnificationFactor(Strategy):
+    """MF(m(x)) = sqrt(det G) of the decoder's embedding (paper eq. acqfct)."""
+
+    def score(self, model, x, generator):
+        z = model.encoder_means(x)  # (B, d)
+        return log_magnification_factor(model.embedding, z).exp()  # (B,) float64
+
+
+@register("max_entropy")
+class MaxEntropy(Strategy):
+    """Differential entropy of p(x|z) at z = m(x): ½ Σ_d log(2πe σ_d²(z))."""
+
+    def score(self, model, x, generator):
+        std = model.decoder_std(model.encoder_means(x)).to(torch.float64)  # (B, D)
+        return std.log().sum(-1) + 0.5 * std.shape[-1] * math.log(2 * math.pi * math.e)
+
+
+@register("random")
+class Random(Strategy):
+    """Uniform at random without replacement (i.i.d. uniform scores from the round's generator)."""
+
+    def score(self, model, x, generator):
+        return torch.rand(len(x), generator=generator, dtype=torch.float64)
+
+
+@register("max_loss")
+class MaxLoss(Strategy):
+    """The lowest per-point IWAE bound with K = ``cfg.loss_samples`` (beyond the paper: what a
+    practitioner would try first). Score = −bound."""
+
+    def score(self, model, x, generator):
+        return -model.bound(x, self.cfg.loss_samples, generator=generator).to(torch.float64)
+
+
+@register("mf_diverse")
+class DiverseMagnificationFactor(MagnificationFactor):
+    """MF, thinned so that one round's picks do not all land in one spot (beyond the paper).
+
+    Rule (greedy non-maximum suppression in observation space): the candidates are the
+    ``diverse_candidates × k`` pool points of highest MF; walk them in order of decreasing MF and
+    accept a point if its Euclidean distance to every accepted point is at least
+    r = ``diverse_radius`` × the pool's RMS spread (sqrt of the summed per-dimension variance).
+    If fewer than k are accepted, the rest are filled by decreasing MF.
+    """
+
+    def select(self, model, x, k, generator):
+        scores = score_all(self, model, x, generator)
+        order = torch.argsort(scores, descending=True, stable=True)
+        candidates = order[: self.cfg.diverse_candidates * k]
+        radius = self.cfg.diverse_radius * float(x.var(0, unbiased=False).sum().sqrt())
+        accepted: list[int] = []
+        for i in candidates.tolist():
+            if len(accepted) == k:
+                break
+            if not accepted or bool((x[accepted] - x[i]).norm(dim=-1).min() >= radius):
+                accepted.append(i)
+        taken = set(accepted)
+        accepted += [i for i in order.tolist() if i not in taken][: k - len(accepted)]
+        idx = torch.tensor(accepted, dtype=torch.long)
+        return idx, scores[idx]
+
+
+def get_strategy(spec: str, cfg: AcquisitionConfig | None = None) -> Strategy:
+    """A strategy by registry name, or ``module:attribute`` (a `Strategy` subclass or instance).
+
+    Raises:
+        ConfigError: unknown name or an attribute that is not a strategy.
+    """
+    if ":" in spec:
+        module, _, attr = spec.partition(":")
+        try:
+            obj = getattr(importlib.import_module(module), attr)
+        except (ImportError, AttributeError) as err:
+            raise ConfigError(
+                f"acquisition.strategies: cannot import {spec!r} ({err.__class__.__name__}: {err}); "
+                "give 'module:ClassName' of a Strategy subclass importable from here"
+            ) from None
+        if isinstance(obj, type) and issubclass(obj, Strategy):
+            obj = obj(cfg)
+        if not isinstance(obj, Strategy):
+            raise ConfigError(f"acquisition.strategies: {spec!r} is not a geoal.acquisition.Strategy")
+        if not obj.name:
+            obj.name = spec
+        return obj
+    if spec not in STRATEGIES:
+        raise ConfigError(
+            f"acquisition.strategies: unknown strategy {spec!r}; known: {', '.join(sorted(STRATEGIES))} "
+            "(or 'module:ClassName' for your own)"
+        )
+    return STRATEGIES[spec](cfg)

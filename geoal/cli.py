@@ -1,6 +1,7 @@
 """The ``geoal`` command.
 
-    geoal demo CONFIG [--set a.b=value ...] [--out DIR]   train the toy model, write figures
+    geoal run CONFIG [--set a.b=value ...]                run the flow the config names
+    geoal demo CONFIG [--set a.b=value ...] [--out DIR]   train one toy model, write its figures
     geoal ui [--port N]                                   MLflow UI on the project's store
 
 Bad input (config, data, model file) gives one line on stderr naming the cause and the fix, exit
@@ -10,30 +11,23 @@ status 2, no traceback, and nothing written.
 from __future__ import annotations
 
 import argparse
+import importlib
 import logging
+import os
 import subprocess
 import sys
 from pathlib import Path
 
+import pandas as pd
+
 import geoal  # noqa: F401 — applies the offline defaults before anything else is imported
-from geoal import settings
-from geoal.config import ConfigError, ExperimentConfig, load_config
-from geoal.data import DataError, Dataset, load_npz, make_toy
+from geoal import report, settings
+from geoal.config import ConfigError, load_config
+from geoal.data import DataError, load_dataset
 from geoal.model import CalibrationError, CheckpointError
 
 USER_ERRORS = (ConfigError, DataError, CheckpointError, CalibrationError)
-
-
-def load_dataset(cfg: ExperimentConfig) -> Dataset:
-    """The data set a config names (toy or a user's .npz), checked against the model."""
-    data = cfg.data
-    if data.kind == "toy":
-        if cfg.model.x_dim != 2:
-            raise ConfigError(f"model.x_dim: the toy data have D = 2, got {cfg.model.x_dim}")
-        return make_toy(data.n_train, data.n_test, data.n_pool, data.noise, data.seed)
-    if data.kind == "npz":
-        return load_npz(data.path, x_dim=cfg.model.x_dim)
-    raise ConfigError(f"data.kind: '{data.kind}' data are not available to this command")
+log = logging.getLogger("geoal")
 
 
 def _demo(args: argparse.Namespace) -> int:
@@ -41,8 +35,45 @@ def _demo(args: argparse.Namespace) -> int:
 
     cfg = load_config(args.config, args.set)
     dataset = load_dataset(cfg)
+    if cfg.torch_threads:
+        import torch
+
+        torch.set_num_threads(cfg.torch_threads)
     out = Path(args.out) if args.out else settings.OUTPUTS_DIR / cfg.name
     run_demo(cfg, dataset, out)
+    return 0
+
+
+FLOWS = {"pool": "flows.pool:pool_active_learning"}
+"""Flows by the config's ``flow`` field (pendulum and panda come with their issues)."""
+
+
+def _run(args: argparse.Namespace) -> int:
+    cfg = load_config(args.config, args.set)
+    if cfg.flow not in FLOWS:
+        raise ConfigError(f"{args.config}: flow: the '{cfg.flow}' flow is not available yet; "
+                          f"available: {', '.join(FLOWS)}")
+    if cfg.flow == "pool":  # bad data, strategies or budget fail here, before Prefect or MLflow start
+        from geoal.acquisition import get_strategy
+        from geoal.pool import check_budget
+
+        check_budget(cfg, load_dataset(cfg))
+        for spec in cfg.acquisition.strategies:
+            get_strategy(spec, cfg.acquisition)
+    module, _, name = FLOWS[cfg.flow].partition(":")
+    flow_fn = getattr(importlib.import_module(module), name)
+    if not os.environ.get("PREFECT_API_URL"):
+        log.info("starting Prefect's temporary local API (about 10 s; set PREFECT_API_URL to use a server)")
+    result = flow_fn(cfg.model_dump(mode="json"))
+    table = pd.DataFrame(result["comparison"])
+    cols = [c for c in ("strategy", "seeds", "final_mean", "final_std", "auc_mean", "auc_std",
+                        "auc_ratio_random", "wins_random") if c in table]
+    print()
+    print(report.markdown(table[cols]))
+    print(f"\nparent run {result['parent_run_id']} (experiment '{cfg.name}', "
+          f"store {settings.mlflow_tracking_uri()})")
+    print(f"files: {result['out']}")
+    print("open the comparison: make ui   (or: geoal ui), then http://127.0.0.1:5000")
     return 0
 
 
@@ -51,7 +82,7 @@ def _ui(args: argparse.Namespace) -> int:
     print(f"MLflow UI for {uri} on http://127.0.0.1:{args.port} (Ctrl-C to stop)")
     cmd = [sys.executable, "-m", "mlflow", "ui", "--backend-store-uri", uri,
            "--host", "127.0.0.1", "--port", str(args.port)]
-    if uri.startswith("sqlite:///") and "MLFLOW_TRACKING_URI" not in __import__("os").environ:
+    if uri.startswith("sqlite:///") and "MLFLOW_TRACKING_URI" not in os.environ:
         settings.MLRUNS_DIR.mkdir(exist_ok=True)
         cmd += ["--default-artifact-root", settings.mlflow_artifact_root()]
     return subprocess.call(cmd)
@@ -60,6 +91,11 @@ def _ui(args: argparse.Namespace) -> int:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="geoal", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run", help="run the flow a config names (e.g. the toy comparison)")
+    run.add_argument("config", help="experiment YAML, e.g. configs/toy-quick.yaml")
+    run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                     help="override a config value, e.g. --set acquisition.k=5 (repeatable)")
+    run.set_defaults(func=_run)
     demo = sub.add_parser("demo", help="train the toy model and write its figures")
     demo.add_argument("config", help="experiment YAML, e.g. configs/toy-quick.yaml")
     demo.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -72,8 +108,20 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _logging() -> None:
+    """geoal's progress lines on stderr; other libraries' INFO chatter stays off."""
+    handler = logging.StreamHandler()
+    handler.setFormatter(logging.Formatter("%(message)s"))
+    root = logging.getLogger("geoal")
+    root.addHandler(handler)
+    root.setLevel(logging.INFO)
+    root.propagate = False
+    logging.basicConfig(level=logging.WARNING, format="%(name)s: %(message)s")
+    os.environ.setdefault("PREFECT_LOGGING_LEVEL", "WARNING")  # before prefect is imported
+
+
 def main(argv: list[str] | None = None) -> int:
-    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    _logging()
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)

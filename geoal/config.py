@@ -194,6 +194,47 @@ class CalibrationConfig(_Strict):
         return self
 
 
+# ----------------------------------------------------------------------------- active learning
+
+
+class AcquisitionConfig(_Strict):
+    """Pool-based active learning (paper Section toy_experiment): strategies, seeds, rounds."""
+
+    strategies: Annotated[tuple[str, ...], Field(min_length=1, strict=False)] = (
+        "mf",
+        "max_entropy",
+        "random",
+    )
+    """Strategies compared, by registry name (`geoal.acquisition.STRATEGIES`) or as
+    ``module:attribute`` naming a user's `Strategy` subclass or instance."""
+    seeds: Annotated[tuple[int, ...], Field(min_length=1, strict=False)] = (0,)
+    """Model seeds. Each seed's round-0 model is trained once and shared by its strategies,
+    and round r trains from the same seed for every strategy, so strategies pair by seed."""
+    k: PositiveInt = 10
+    """Points acquired per round (paper: ten)."""
+    rounds: PositiveInt = 7
+    """Acquisition rounds R (paper: seven). Rounds 0..R are evaluated; acquisition happens after
+    rounds 0..R-1, so round r trains on n_train + r·k points."""
+    warm_start: bool = False
+    """Initialise round r from round r-1's model and train only the RBF phase (not in the
+    paper, which retrains from scratch: the default)."""
+    diverse_candidates: PositiveInt = 10
+    """mf_diverse: the candidates are the top ``diverse_candidates × k`` pool points by MF."""
+    diverse_radius: Annotated[float, Field(ge=0)] = 0.1
+    """mf_diverse: accepted picks are at least this fraction of the pool's RMS spread apart
+    (observation space, Euclidean)."""
+    loss_samples: PositiveInt = 50
+    """max_loss: importance samples K of the per-point IWAE bound used as the score."""
+
+    @model_validator(mode="after")
+    def _unique(self) -> AcquisitionConfig:
+        if len(set(self.strategies)) != len(self.strategies):
+            raise ValueError("strategies must not repeat")
+        if len(set(self.seeds)) != len(self.seeds):
+            raise ValueError("seeds must not repeat")
+        return self
+
+
 # ----------------------------------------------------------------------------- experiment
 
 
@@ -212,6 +253,14 @@ class ExperimentConfig(_Strict):
     """Optimisation."""
     calibration: CalibrationConfig = CalibrationConfig()
     """α calibration."""
+    flow: Literal["pool", "pendulum", "panda"] = "pool"
+    """Which flow ``geoal run`` runs: pool-based active learning (toy or a user's .npz), or the
+    stream-based pendulum / Panda experiments."""
+    acquisition: AcquisitionConfig = AcquisitionConfig()
+    """Pool-based active learning (flow = pool)."""
+    torch_threads: PositiveInt | None = None
+    """torch intra-op threads, set once at the entry point (None: torch's default). Training
+    numerics depend on it; results are deterministic per thread count."""
 
     def digest(self) -> str:
         """A short, stable hash of the resolved config (for file names and cache keys)."""
@@ -284,7 +333,8 @@ def load_config(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -
 
     Args:
         path: The YAML file.
-        overrides: Items of the form ``a.b=value``.
+        overrides: Items of the form ``a.b=value``. ``data.path=FILE.npz`` replaces the whole
+            data section by a user's .npz (`NpzDataConfig`).
 
     Returns:
         The validated config.
@@ -303,5 +353,8 @@ def load_config(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -
         raise ConfigError(f"{path}: the top level must be a mapping of sections")
     for item in overrides:
         key, value = parse_override(item)
+        if key == "data.path":  # a user's own data replace the config's data section
+            tree["data"] = {"kind": "npz", "path": value}
+            continue
         _set_path(tree, key, value)
     return config_from_dict(tree, source=str(path))

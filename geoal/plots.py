@@ -49,6 +49,7 @@ def latent_mf_map(
     curve_labels: Sequence[str] = (),
     latent_colors: np.ndarray | None = None,
     title: str = "log magnification factor",
+    marks: dict[str, np.ndarray] | None = None,
 ) -> Figure:
     """The paper's greyscale MF map: log MF over a latent grid (dark = high), with training
     latents and curves (e.g. geodesics) on top.
@@ -61,6 +62,7 @@ def latent_mf_map(
         curves: each (T, 2), drawn as lines with their end points marked.
         curve_labels: legend labels of the curves.
         latent_colors: (N,) values to colour the latents by (e.g. a true angle).
+        marks: label → (M, 2) latents drawn as markers (e.g. acquired points).
     """
     fig, ax = plt.subplots(figsize=(5.5, 4.5), constrained_layout=True)
     mesh = ax.pcolormesh(xs, ys, log_mf, cmap="Greys", shading="auto", rasterized=True)
@@ -74,7 +76,10 @@ def latent_mf_map(
         color = palette[i % len(palette)]  # never the latents' blue
         ax.plot(curve[:, 0], curve[:, 1], lw=2, color=color, label=label)
         ax.plot(curve[[0, -1], 0], curve[[0, -1], 1], "o", color=color, ms=5)
-    if any(labels):
+    for j, (label, pts) in enumerate((marks or {}).items()):
+        ax.scatter(pts[:, 0], pts[:, 1], s=22, marker="xP^sv"[j % 5],
+                   color=palette[(len(curves) + j) % len(palette)], label=label, zorder=3)
+    if any(labels) or marks:
         ax.legend(loc="upper right", fontsize=8)
     ax.set(xlabel="$z_1$", ylabel="$z_2$", title=title, xlim=(xs[0], xs[-1]), ylim=(ys[0], ys[-1]))
     return fig
@@ -104,4 +109,65 @@ def mf_profile(
         ax.axhline(tau, color="tab:red", ls="--", lw=1, label=f"τ = {tau:.3g}")
     ax.set(xlabel="t (fraction of the curve)", ylabel="MF", title=title, yscale="log")
     ax.legend(fontsize=8)
+    return fig
+
+
+def error_curves(
+    rounds: np.ndarray,
+    panels: dict[str, dict[str, np.ndarray]],
+    title: str = "Test reconstruction error",
+) -> Figure:
+    """Error against round, mean ± std over seeds per strategy (the paper's Fig. toy_data_d),
+    one panel per error (e.g. overall and per region).
+
+    Args:
+        rounds: (R+1,) round numbers.
+        panels: panel title → strategy → (S, R+1) errors, one row per seed.
+    """
+    n = len(panels)
+    fig, axes = plt.subplots(1, n, figsize=(4.2 * n, 3.4), constrained_layout=True, squeeze=False)
+    for ax, (name, curves) in zip(axes[0], panels.items(), strict=True):
+        for i, (strategy, err) in enumerate(curves.items()):
+            err = np.atleast_2d(err)
+            mean, std = err.mean(0), err.std(0)
+            color = f"C{i}"
+            ax.plot(rounds, mean, "-o", ms=3, color=color, label=f"{strategy} (n={len(err)})")
+            ax.fill_between(rounds, mean - std, mean + std, color=color, alpha=0.2, lw=0)
+        ax.set(xlabel="round", ylabel="MSE", title=name, yscale="log")
+        ax.grid(alpha=0.3)
+    axes[0][0].legend(fontsize=8)
+    fig.suptitle(title)
+    return fig
+
+
+def acquired_points(
+    train: np.ndarray,
+    picks: dict[str, np.ndarray],
+    pick_rounds: dict[str, np.ndarray],
+    pool: np.ndarray | None = None,
+    title: str = "Acquired points",
+) -> Figure:
+    """Observation space (first two coordinates): training data, and per strategy the points it
+    acquired coloured by round (the paper's Fig. toy_data_c).
+
+    Args:
+        train: (N, D) initial training data.
+        picks: strategy → (M, D) acquired points.
+        pick_rounds: strategy → (M,) round of each pick.
+        pool: (P, D) the pool, drawn faintly behind.
+    """
+    n = len(picks)
+    fig, axes = plt.subplots(1, n, figsize=(3.8 * n, 3.6), constrained_layout=True, squeeze=False)
+    top = max((int(r.max()) for r in pick_rounds.values() if len(r)), default=0)
+    mappable = None
+    for ax, (strategy, pts) in zip(axes[0], picks.items(), strict=True):
+        if pool is not None:
+            ax.scatter(pool[:, 0], pool[:, 1], s=2, c="0.85", rasterized=True)
+        ax.scatter(train[:, 0], train[:, 1], s=2, c="tab:blue", alpha=0.3, rasterized=True)
+        mappable = ax.scatter(pts[:, 0], pts[:, 1], s=14, c=pick_rounds[strategy], cmap="autumn",
+                              vmin=0, vmax=max(top, 1), edgecolors="k", linewidths=0.3)
+        ax.set(title=f"{strategy} ({len(pts)} points)", xlabel="$x_1$", ylabel="$x_2$", aspect="equal")
+    if mappable is not None:
+        fig.colorbar(mappable, ax=axes[0].tolist(), label="round acquired", shrink=0.8)
+    fig.suptitle(title)
     return fig

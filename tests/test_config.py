@@ -49,6 +49,10 @@ def _write(tmp_path, text: str) -> Path:
          "alpha_min must be smaller than alpha_max"),
         ("train: {}\n", [], "name: Field required"),
         ("name: x\n", ["trainlr"], "expected KEY=VALUE"),
+        ("name: x\n", ["acquisition.strategies=[mf, mf]"], "strategies must not repeat"),
+        ("name: x\n", ["acquisition.k=0"], "acquisition.k: Input should be greater than 0"),
+        ("name: x\n", ["acquisition.seeds=[]"], "acquisition.seeds: Tuple should have at least 1"),
+        ("name: x\n", ["flow=robot"], "flow: Input should be 'pool', 'pendulum' or 'panda'"),
     ],
 )
 def test_bad_config_names_the_field(tmp_path, text, overrides, needle):
@@ -61,6 +65,12 @@ def test_bad_config_names_the_field(tmp_path, text, overrides, needle):
 def test_overrides_are_typed(tmp_path):
     cfg = load_config(_write(tmp_path, "name: x\n"), ["train.lr=1e-3", "model.n_centres=10"])
     assert cfg.train.lr == 1e-3 and cfg.model.n_centres == 10
+
+
+def test_data_path_override_switches_to_a_users_npz(tmp_path):
+    cfg = load_config("configs/toy.yaml", ["data.path=mine.npz", "acquisition.k=5"])
+    assert cfg.data.kind == "npz" and cfg.data.path == "mine.npz" and cfg.acquisition.k == 5
+    assert cfg.acquisition.strategies == ("mf", "max_entropy", "random", "max_loss", "mf_diverse")
 
 
 def test_cli_bad_config_one_line_no_traceback_nothing_written(tmp_path):

@@ -18,6 +18,7 @@ from a derived seed, with a logged warning.
 
 from __future__ import annotations
 
+import copy
 import logging
 import time
 import warnings
@@ -152,14 +153,27 @@ class TrainResult:
     """Epoch-mean negative bound of the kept attempt: dicts with phase, step, neg_bound."""
 
 
-def train_once(cfg: ExperimentConfig, x_train: torch.Tensor, seed: int) -> tuple[IWAE, list[dict]]:
-    """One two-phase training from the initialisation given by ``seed``."""
+def train_once(
+    cfg: ExperimentConfig, x_train: torch.Tensor, seed: int, init: IWAE | None = None
+) -> tuple[IWAE, list[dict]]:
+    """One two-phase training from the initialisation given by ``seed``.
+
+    With ``init`` (a warm start, not in the paper): a copy of that model, its α reset to the
+    training α and its centres refreshed on ``x_train``, trained for the RBF phase only.
+    """
     L.seed_everything(seed, workers=True, verbose=False)
+    history: list[dict] = []
+    if init is not None:
+        model = copy.deepcopy(init).train()
+        with torch.no_grad():
+            model.rbf.alpha.fill_(cfg.model.alpha)
+        model.refresh_centres(x_train)
+        _fit(model, cfg.train, x_train, cfg.train.rbf_steps, seed, "rbf", history)
+        return model.eval(), history
     model = IWAE(cfg.model)
     with torch.no_grad():  # start the warm-up variance low (it learns slowly from neutral)
         std = x_train.std(0).clamp(min=1e-3) * cfg.train.init_std_fraction
         model.log_std_global.copy_(std.log())
-    history: list[dict] = []
     if cfg.train.warmup_steps:
         _fit(model, cfg.train, x_train, cfg.train.warmup_steps, seed, "warmup", history)
     model.switch_to_rbf(x_train, seed=seed)
@@ -167,13 +181,19 @@ def train_once(cfg: ExperimentConfig, x_train: torch.Tensor, seed: int) -> tuple
     return model.eval(), history
 
 
-def train_iwae(cfg: ExperimentConfig, x_train: torch.Tensor, seed: int | None = None) -> TrainResult:
+def train_iwae(
+    cfg: ExperimentConfig,
+    x_train: torch.Tensor,
+    seed: int | None = None,
+    init: IWAE | None = None,
+) -> TrainResult:
     """Train with failure detection and deterministic retries.
 
     Args:
         cfg: the experiment config (model, train).
         x_train: (N, D) float32 training data.
         seed: initialisation seed; None uses ``cfg.seed``. Attempt a uses derive_seed(seed, a).
+        init: warm start from this model (see `train_once`); None trains from scratch.
 
     Returns:
         The kept attempt (the first that passes the check, else the best).
@@ -185,7 +205,7 @@ def train_iwae(cfg: ExperimentConfig, x_train: torch.Tensor, seed: int | None = 
     attempt = 0
     for attempt in range(cfg.train.max_retries + 1):
         s = seed if attempt == 0 else derive_seed(seed, "retry", attempt)
-        model, history = train_once(cfg, x_train, s)
+        model, history = train_once(cfg, x_train, s, init)
         mse = reconstruction_error(model, x_train)
         ok = mse == mse and mse <= cfg.train.failure_mse_ratio * baseline  # mse == mse: not NaN
         if best is None or (mse == mse and mse < best[0]):

@@ -1,0 +1,137 @@
+"""Comparing strategies from the per-round table: final error, area under the error curve,
+ratios to random paired by seed.
+
+The input is the concatenation of the lanes' rounds.csv (`geoal.pool`): one row per
+(strategy, seed, round) with at least ``test_recon_error`` and, for the toy data,
+``test_recon_error_<region>``.
+
+AUC is the trapezoidal area under the error-vs-round curve divided by R (the curve's mean
+height), so it is on the error's scale. A paired ratio is computed per seed (strategy A and B of
+the same seed share round 0 and every round's training seed) and summarised by the geometric
+mean and the standard deviation of its log over seeds, with the number of seeds A wins.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+ERROR = "test_recon_error"
+
+
+def auc(errors: np.ndarray) -> float:
+    """Mean height of the error curve over rounds 0..R (trapezoid / R); (R+1,) → float."""
+    errors = np.asarray(errors, dtype=np.float64)
+    if len(errors) < 2:
+        return float(errors[0])
+    return float(((errors[1:] + errors[:-1]) / 2).sum() / (len(errors) - 1))
+
+
+def error_columns(rounds: pd.DataFrame) -> list[str]:
+    """``test_recon_error`` and the per-region columns present, in a fixed order."""
+    return [ERROR] + sorted(c for c in rounds.columns if c.startswith(ERROR + "_"))
+
+
+def lane_summary(rounds: pd.DataFrame) -> pd.DataFrame:
+    """Per (strategy, seed): final error and AUC of every error column."""
+    rows = []
+    ordered = rounds.sort_values("round", kind="stable")  # lanes keep their order of appearance
+    for (strategy, seed), lane in ordered.groupby(["strategy", "seed"], sort=False):
+        row = {"strategy": strategy, "seed": seed, "rounds": int(lane["round"].max())}
+        for col in error_columns(rounds):
+            suffix = col.removeprefix(ERROR)
+            row[f"final{suffix}"] = float(lane[col].iloc[-1])
+            row[f"auc{suffix}"] = auc(lane[col].to_numpy())
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def paired(lanes: pd.DataFrame, a: str, b: str, column: str = "auc") -> dict[str, float]:
+    """Strategy a against b on the seeds both ran: ratio a/b per seed of ``column``.
+
+    Returns:
+        n (seeds), geo_mean_ratio, log_ratio_std (over seeds, ddof=1; nan for one seed),
+        wins (seeds where a < b).
+    """
+    wide = lanes.pivot(index="seed", columns="strategy", values=column)
+    both = wide[[a, b]].dropna() if a in wide and b in wide else wide.iloc[:0]
+    if both.empty:
+        return {"n": 0, "geo_mean_ratio": float("nan"), "log_ratio_std": float("nan"), "wins": 0}
+    logr = np.log(both[a].to_numpy() / both[b].to_numpy())
+    return {
+        "n": len(logr),
+        "geo_mean_ratio": float(np.exp(logr.mean())),
+        "log_ratio_std": float(logr.std(ddof=1)) if len(logr) > 1 else float("nan"),
+        "wins": int((logr < 0).sum()),
+    }
+
+
+def comparison(rounds: pd.DataFrame, baseline: str = "random") -> pd.DataFrame:
+    """Per strategy: seeds, final error and AUC (mean, std over seeds), per-region means of both,
+    and the paired AUC and final-error ratios to ``baseline`` (geometric mean over seeds)."""
+    lanes = lane_summary(rounds)
+    regions = [c for c in lanes.columns if c.startswith(("auc_", "final_"))]
+    rows = []
+    for strategy, group in lanes.groupby("strategy", sort=False):
+        row = {
+            "strategy": strategy,
+            "seeds": len(group),
+            "final_mean": group["final"].mean(),
+            "final_std": group["final"].std(ddof=1) if len(group) > 1 else float("nan"),
+            "auc_mean": group["auc"].mean(),
+            "auc_std": group["auc"].std(ddof=1) if len(group) > 1 else float("nan"),
+        }
+        for col in regions:
+            row[f"{col}_mean"] = group[col].mean()
+        if baseline in set(lanes["strategy"]):
+            pa = paired(lanes, strategy, baseline, "auc")
+            pf = paired(lanes, strategy, baseline, "final")
+            row.update({f"auc_ratio_{baseline}": pa["geo_mean_ratio"],
+                        f"auc_log_ratio_std_{baseline}": pa["log_ratio_std"],
+                        f"final_ratio_{baseline}": pf["geo_mean_ratio"],
+                        f"wins_{baseline}": f"{pa['wins']}/{pa['n']}"})
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def pairwise(rounds: pd.DataFrame, column: str = "auc") -> pd.DataFrame:
+    """Every ordered pair of strategies: the paired ratio of ``column`` (see `paired`)."""
+    lanes = lane_summary(rounds)
+    names = list(dict.fromkeys(lanes["strategy"]))
+    rows = [{"a": a, "b": b, **paired(lanes, a, b, column)} for a in names for b in names if a != b]
+    return pd.DataFrame(rows)
+
+
+def markdown(frame: pd.DataFrame, digits: int = 4) -> str:
+    """A frame as a GitHub markdown table (floats to ``digits`` significant digits)."""
+
+    def cell(v) -> str:
+        if isinstance(v, float | np.floating):
+            return "—" if v != v else f"{v:.{digits}g}"
+        return str(v)
+
+    head = "| " + " | ".join(map(str, frame.columns)) + " |"
+    rule = "|" + "|".join("---" for _ in frame.columns) + "|"
+    body = ["| " + " | ".join(cell(v) for v in row) + " |" for row in frame.itertuples(index=False)]
+    return "\n".join([head, rule, *body])
+
+
+def render_report(rounds: pd.DataFrame) -> str:
+    """The comparison, per-region AUCs and finals, and the pairwise AUC ratios as markdown."""
+    table = comparison(rounds)
+    main = ["strategy", "seeds", "final_mean", "final_std", "auc_mean", "auc_std",
+            "auc_ratio_random", "auc_log_ratio_std_random", "final_ratio_random", "wins_random"]
+    region = ["strategy"] + [c for c in table.columns if c.endswith("_mean")
+                             and c.startswith(("auc_", "final_")) and c not in main]
+    pw = pairwise(rounds)
+    return "\n\n".join([
+        markdown(table[[c for c in main if c in table]]),
+        markdown(table[region]) if len(region) > 1 else "",
+        markdown(pw),
+    ]).strip() + "\n"
+
+
+if __name__ == "__main__":  # python -m geoal.report outputs/<name>/<run>/rounds.csv [...]
+    import sys
+
+    print(render_report(pd.concat([pd.read_csv(p) for p in sys.argv[1:]], ignore_index=True)))

@@ -1,0 +1,174 @@
+"""Strategies on a model whose MF, σ and bound are known in closed form."""
+
+from __future__ import annotations
+
+import math
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from geoal.acquisition import STRATEGIES, Strategy, get_strategy, register, score_all
+from geoal.config import AcquisitionConfig, ConfigError
+
+
+class Analytic:
+    """x = z (identity encoder), μ(z) = A z, σ_d(z) = exp(w_d·z + b_d), bound(x) = −‖x‖².
+
+    G(z) = AᵀA + Wᵀ diag(σ(z)²) W, so MF(z) = sqrt(det G(z)) in closed form.
+    """
+
+    def __init__(self, a: torch.Tensor, w: torch.Tensor, b: torch.Tensor):
+        self.a, self.w, self.b = a.double(), w.double(), b.double()  # (D, 2), (D, 2), (D,)
+
+    def encoder_means(self, x):
+        return x.double()
+
+    def decoder_mean(self, z):
+        return z @ self.a.T
+
+    def decoder_std(self, z):
+        return torch.exp(z @ self.w.T + self.b)
+
+    def embedding(self, z):
+        return torch.cat([self.decoder_mean(z), self.decoder_std(z)], -1)
+
+    def bound(self, x, k, generator=None):
+        return -x.double().pow(2).sum(-1)
+
+    def mf(self, z: np.ndarray) -> np.ndarray:
+        a, w, b = self.a.numpy(), self.w.numpy(), self.b.numpy()
+        out = []
+        for zi in z:
+            s2 = np.exp(2 * (w @ zi + b))
+            out.append(math.sqrt(np.linalg.det(a.T @ a + w.T @ np.diag(s2) @ w)))
+        return np.array(out)
+
+
+@pytest.fixture
+def model():
+    a = torch.tensor([[1.0, 0.3], [0.0, 0.8], [0.5, -0.2]])
+    w = torch.tensor([[0.9, 0.0], [0.4, 0.2], [0.0, 0.0]])
+    return Analytic(a, w, torch.tensor([-1.0, -0.5, -2.0]))
+
+
+@pytest.fixture
+def pool():
+    return torch.rand(500, 2, generator=torch.Generator().manual_seed(3)) * 4 - 2  # (500, 2)
+
+
+def gen(seed=0):
+    return torch.Generator().manual_seed(seed)
+
+
+def test_mf_scores_equal_the_closed_form_and_rank_by_it(model, pool):
+    mf = get_strategy("mf")
+    scores = score_all(mf, model, pool, gen())
+    np.testing.assert_allclose(scores.numpy(), model.mf(pool.numpy()), rtol=1e-9)
+    idx, top = mf.select(model, pool, 10, gen())
+    assert idx.tolist() == np.argsort(-model.mf(pool.numpy()), kind="stable")[:10].tolist()
+    assert torch.all(top[:-1] >= top[1:])
+
+
+def test_mf_with_constant_sigma_is_det_a_everywhere():
+    a = torch.tensor([[2.0, 1.0], [0.0, 3.0]])
+    flat = Analytic(a, torch.zeros(2, 2), torch.full((2,), -1.0))
+    z = torch.randn(50, 2, generator=gen(1))
+    scores = score_all(get_strategy("mf"), flat, z, gen())
+    np.testing.assert_allclose(scores.numpy(), 6.0, rtol=1e-10)  # J_σ = 0: G = AᵀA, MF = |det A|
+
+
+def test_max_entropy_is_the_gaussian_entropy(model, pool):
+    scores = score_all(get_strategy("max_entropy"), model, pool, gen()).numpy()
+    z = pool.double().numpy()
+    log_sigma = z @ model.w.numpy().T + model.b.numpy()  # (N, D)
+    expected = (log_sigma + 0.5 * math.log(2 * math.pi * math.e)).sum(1)
+    np.testing.assert_allclose(scores, expected, rtol=1e-10)
+    idx, _ = get_strategy("max_entropy").select(model, pool, 5, gen())
+    assert set(idx.tolist()) == set(np.argsort(-expected)[:5].tolist())
+
+
+def test_entropy_and_mf_disagree_where_the_mean_changes_but_sigma_does_not():
+    """The paper's case: σ flat, μ steep in one region → MF ranks it first, entropy does not."""
+    a = torch.tensor([[5.0, 0.0], [0.0, 5.0]])
+
+    class Steep(Analytic):
+        def decoder_mean(self, z):  # steep only near z1 = 0 (a transition between clusters)
+            return torch.stack([10 * torch.tanh(5 * z[:, 0]), z[:, 1]], -1)
+
+    m = Steep(a, torch.tensor([[0.0, 0.3], [0.0, 0.3]]), torch.zeros(2))
+    x = torch.tensor([[0.0, 0.0], [1.5, 0.5], [-1.5, 0.5]])
+    mf = score_all(get_strategy("mf"), m, x, gen())
+    ent = score_all(get_strategy("max_entropy"), m, x, gen())
+    assert mf.argmax() == 0 and ent.argmax() != 0
+
+
+def test_max_loss_takes_the_lowest_bound(model, pool):
+    idx, scores = get_strategy("max_loss").select(model, pool, 7, gen())
+    norms = pool.double().pow(2).sum(-1)
+    assert set(idx.tolist()) == set(torch.argsort(norms, descending=True)[:7].tolist())
+    np.testing.assert_allclose(scores.numpy(), norms[idx].double().numpy(), rtol=1e-12)
+
+
+def test_random_is_reproducible_distinct_and_uniform(model, pool):
+    rnd = get_strategy("random")
+    a, _ = rnd.select(model, pool, 20, gen(5))
+    b, _ = rnd.select(model, pool, 20, gen(5))
+    c, _ = rnd.select(model, pool, 20, gen(6))
+    assert a.tolist() == b.tolist() and a.tolist() != c.tolist()
+    assert len(set(a.tolist())) == 20
+    counts = np.zeros(len(pool))
+    for s in range(400):
+        counts[rnd.select(model, pool, 25, gen(100 + s))[0].numpy()] += 1
+    expected = 400 * 25 / len(pool)  # 20 per point
+    chi2 = ((counts - expected) ** 2 / expected).sum()
+    assert chi2 < len(pool) + 5 * math.sqrt(2 * len(pool))  # df = 499: mean 499, sd ≈ 32
+
+
+def test_mf_diverse_spreads_picks_that_mf_clusters(model):
+    hot = torch.tensor([2.5, 2.5]) + 0.02 * torch.randn(60, 2, generator=gen(2))  # high-MF blob
+    rest = torch.rand(300, 2, generator=gen(4)) * 4 - 2
+    x = torch.cat([hot, rest])
+    cfg = AcquisitionConfig(diverse_radius=0.15, diverse_candidates=10)
+    k = 8
+    plain, _ = get_strategy("mf", cfg).select(model, x, k, gen())
+    thin, thin_scores = get_strategy("mf_diverse", cfg).select(model, x, k, gen())
+    radius = 0.15 * float(x.var(0, unbiased=False).sum().sqrt())
+    assert (plain < 60).all()  # plain MF: every pick in the blob
+    d = torch.cdist(x[thin], x[thin])
+    assert d[~torch.eye(k, dtype=bool)].min() >= radius
+    assert thin[0] == plain[0]  # the best point is always taken
+    order = torch.argsort(score_all(get_strategy("mf"), model, x, gen()), descending=True)
+    assert set(thin.tolist()) <= set(order[: 10 * k].tolist())
+    assert len(set(thin.tolist())) == k and torch.all(thin_scores > 0)
+
+
+def test_registry_names_and_user_strategies(tmp_path, monkeypatch, model, pool):
+    assert {"mf", "max_entropy", "random", "max_loss", "mf_diverse"} <= set(STRATEGIES)
+    with pytest.raises(ConfigError, match="unknown strategy 'nope'; known: max_entropy"):
+        get_strategy("nope")
+    (tmp_path / "my_strategies.py").write_text(
+        "from geoal.acquisition import Strategy\n"
+        "class FirstCoordinate(Strategy):\n"
+        "    def score(self, model, x, generator):\n"
+        "        return x[:, 0].double()\n"
+    )
+    monkeypatch.syspath_prepend(str(tmp_path))
+    mine = get_strategy("my_strategies:FirstCoordinate")
+    idx, _ = mine.select(model, pool, 3, gen())
+    assert idx.tolist() == torch.argsort(pool[:, 0], descending=True)[:3].tolist()
+    assert mine.name == "my_strategies:FirstCoordinate"
+    with pytest.raises(ConfigError, match="cannot import"):
+        get_strategy("my_strategies:Missing")
+    sys.modules.pop("my_strategies", None)
+
+    @register("test-only-first")
+    class First(Strategy):
+        def score(self, model, x, generator):
+            return -torch.arange(len(x), dtype=torch.float64)
+
+    try:
+        assert get_strategy("test-only-first").select(model, pool, 2, gen())[0].tolist() == [0, 1]
+    finally:
+        STRATEGIES.pop("test-only-first")

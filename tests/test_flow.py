@@ -1,0 +1,131 @@
+"""The pool flow end to end on a tiny config: a real Prefect API (test harness) and a real
+MLflow sqlite store in a temporary folder. The flow runs twice (determinism)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pandas as pd
+import pytest
+from prefect.testing.utilities import prefect_test_harness
+
+from geoal.config import AcquisitionConfig, NpzDataConfig, ToyDataConfig
+from geoal.data import load_dataset
+from geoal.tracking import Tracker
+from tests.conftest import tiny_config
+
+STRATEGIES = ("mf", "max_entropy", "random", "max_loss", "mf_diverse")
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture(scope="session")
+def prefect_api():
+    with prefect_test_harness(server_startup_timeout=120):
+        yield
+
+
+@pytest.fixture(scope="session")
+def flow_runs(prefect_api, tmp_path_factory):
+    """(cfg, tracker, first result, second result): the tiny config run twice on the same
+    points — generated toy data first, then the same arrays as a user's .npz file."""
+    from flows.pool import pool_active_learning
+
+    root = tmp_path_factory.mktemp("flow")
+    cfg = tiny_config(warmup_steps=100, rbf_steps=100, max_retries=0).model_copy(update={
+        "data": ToyDataConfig(n_train=600, n_test=300, n_pool=300),
+        "acquisition": AcquisitionConfig(strategies=STRATEGIES, seeds=(0,), k=4, rounds=2),
+    })
+    data = load_dataset(cfg)
+    np.savez(root / "mine.npz", train=data.train, test=data.test, pool=data.pool)
+    user = cfg.model_copy(update={"data": NpzDataConfig(path=str(root / "mine.npz"))})
+    uri = f"sqlite:///{root / 'store' / 'mlflow.db'}"
+    runs = [pool_active_learning(c.model_dump(mode="json"), uri=uri, outputs=str(root / "out"))
+            for c in (cfg, user)]
+    return cfg, Tracker(cfg.name, uri), *runs
+
+
+def test_every_lane_logs_every_round(flow_runs):
+    cfg, tracker, first, _ = flow_runs
+    acq = cfg.acquisition
+    children = tracker.children(first["parent_run_id"])
+    assert sorted(r.data.tags["strategy"] for r in children) == sorted(STRATEGIES)
+    for run in children:
+        assert run.info.status == "FINISHED"
+        for key in ("test_recon_error", "train_neg_bound", "tau", "alpha", "n_train"):
+            hist = tracker.metric_history(run.info.run_id, key)
+            assert [s for s, _ in hist] == list(range(acq.rounds + 1)), key
+        n_train = [v for _, v in tracker.metric_history(run.info.run_id, "n_train")]
+        assert n_train == [cfg.data.n_train + acq.k * r for r in range(acq.rounds + 1)]
+    # round 0 is one model per seed, shared by every strategy
+    round0 = {tracker.metric_history(r.info.run_id, "test_recon_error")[0][1] for r in children}
+    assert len(round0) == 1
+    assert tracker.client.get_run(first["parent_run_id"]).info.status == "FINISHED"
+
+
+def test_acquired_points_leave_the_pool_once_with_provenance(flow_runs):
+    cfg, _, first, _ = flow_runs
+    acq = cfg.acquisition
+    data = load_dataset(cfg)
+    for s in STRATEGIES:
+        got = pd.read_csv(f"{first['out']}/{s}-seed0/acquired.csv")
+        assert len(got) == acq.k * acq.rounds and got["pool_index"].is_unique
+        assert got.groupby("round").size().to_dict() == {r: acq.k for r in range(acq.rounds)}
+        assert set(got["strategy"]) == {s} and set(got["seed"]) == {0}
+        np.testing.assert_array_equal(got[["x_0", "x_1"]].to_numpy(np.float32),
+                                      data.pool[got["pool_index"].to_numpy()])
+        assert np.isfinite(got["score"]).all()
+
+
+def test_parent_run_holds_the_comparison(flow_runs):
+    cfg, tracker, first, _ = flow_runs
+    folder = tracker.artifact_dir(first["parent_run_id"])
+    for name in ("error_curves.png", "acquired_points.png", "latent_mf.png"):
+        data = (folder / name).read_bytes()
+        assert data[:8] == PNG and len(data) > 10_000, name
+    for name in ("rounds.csv", "lanes.csv", "comparison.csv", "pairwise.csv"):
+        assert len(pd.read_csv(folder / name)) > 0, name
+    rounds = pd.read_csv(folder / "rounds.csv")
+    assert len(rounds) == len(STRATEGIES) * (cfg.acquisition.rounds + 1)
+    assert (folder / "config.yaml").read_text().startswith("name: tiny")
+    metrics = tracker.client.get_run(first["parent_run_id"]).data.metrics
+    assert metrics["auc_ratio_random_random"] == pytest.approx(1.0)
+    for s in STRATEGIES:
+        assert {f"final_error_{s}", f"auc_{s}", f"final_ratio_random_{s}"} <= set(metrics)
+    table = pd.DataFrame(first["comparison"]).set_index("strategy")
+    assert table.loc["mf", "auc_mean"] == pytest.approx(metrics["auc_mf"])
+
+
+def test_the_same_seed_acquires_the_same_points(flow_runs):
+    """Also: a user's .npz holding the toy arrays gives the toy run's results."""
+    _, tracker, first, second = flow_runs
+    assert first["parent_run_id"] != second["parent_run_id"]
+    for s in STRATEGIES:
+        a = pd.read_csv(f"{first['out']}/{s}-seed0/acquired.csv")
+        b = pd.read_csv(f"{second['out']}/{s}-seed0/acquired.csv")
+        assert a["pool_index"].tolist() == b["pool_index"].tolist(), s
+    ra = pd.read_csv(f"{first['out']}/rounds.csv")["test_recon_error"]
+    rb = pd.read_csv(f"{second['out']}/rounds.csv")["test_recon_error"]
+    assert ra.tolist() == rb.tolist()
+
+
+def test_run_rejects_an_impossible_budget_before_any_run(tmp_path):
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    proc = subprocess.run(
+        [sys.executable, "-m", "geoal.cli", "run", "configs/toy-quick.yaml",
+         "--set", "acquisition.k=1000"],
+        capture_output=True, text=True, timeout=120, env={**os.environ, "MLFLOW_TRACKING_URI": uri},
+    )
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines()[-1].startswith("geoal: error: acquisition: 3 rounds")
+    assert "Traceback" not in proc.stderr
+    assert not (tmp_path / "mlflow.db").exists()  # no store, no run left behind
+
+
+def test_run_names_a_flow_that_is_not_there_yet():
+    proc = subprocess.run([sys.executable, "-m", "geoal.cli", "run", "configs/pendulum.yaml"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "the 'pendulum' flow is not available yet" in proc.stderr
+
