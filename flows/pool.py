@@ -136,10 +136,16 @@ def _compare(cfg: ExperimentConfig, dataset, tracker: Tracker, parent: str, out:
              folders: dict[tuple[str, int], Path]) -> pd.DataFrame:
     """Tables, figures and metrics of the comparison, on the parent run."""
     rounds = pd.concat([pd.read_csv(f / "rounds.csv") for f in folders.values()], ignore_index=True)
+    acquired = pd.concat([read_acquired(f) for f in folders.values()], ignore_index=True)
     table = report.comparison(rounds)
     tables = {"rounds.csv": rounds, "lanes.csv": report.lane_summary(rounds),
-              "comparison.csv": table, "pairwise.csv": report.pairwise(rounds)}
+              "comparison.csv": table, "pairwise.csv": report.pairwise(rounds),
+              "acquired.csv": acquired, "pick_regions.csv": report.pick_regions(acquired)}
+    (out / "report.md").write_text(report.render_report(rounds, acquired))
+    tracker.log_file(parent, out / "report.md")
     for name, frame in tables.items():
+        if frame.empty:
+            continue
         frame.to_csv(out / name, index=False)
         tracker.log_frame(parent, frame, name)
     for _, row in table.iterrows():

@@ -116,22 +116,39 @@ def markdown(frame: pd.DataFrame, digits: int = 4) -> str:
     return "\n".join([head, rule, *body])
 
 
-def render_report(rounds: pd.DataFrame) -> str:
-    """The comparison, per-region AUCs and finals, and the pairwise AUC ratios as markdown."""
+def pick_regions(acquired: pd.DataFrame) -> pd.DataFrame:
+    """Where each strategy's picks landed: per strategy, the share of its acquired points in
+    each region, over all rounds and seeds and in round 0 alone (needs a ``region`` column)."""
+    if "region" not in acquired or acquired.empty:
+        return pd.DataFrame()
+    share = pd.crosstab(acquired["strategy"], acquired["region"], normalize="index")
+    first = acquired[acquired["round"] == 0]
+    share0 = pd.crosstab(first["strategy"], first["region"], normalize="index").add_suffix(" (round 0)")
+    order = list(dict.fromkeys(acquired["strategy"]))
+    return share.join(share0).reindex(order).reset_index()
+
+
+def render_report(rounds: pd.DataFrame, acquired: pd.DataFrame | None = None) -> str:
+    """Markdown: the comparison, per-region finals and AUCs, where the picks landed, and the
+    pairwise AUC ratios."""
     table = comparison(rounds)
     main = ["strategy", "seeds", "final_mean", "final_std", "auc_mean", "auc_std",
             "auc_ratio_random", "auc_log_ratio_std_random", "final_ratio_random", "wins_random"]
     region = ["strategy"] + [c for c in table.columns if c.endswith("_mean")
                              and c.startswith(("auc_", "final_")) and c not in main]
-    pw = pairwise(rounds)
-    return "\n\n".join([
-        markdown(table[[c for c in main if c in table]]),
-        markdown(table[region]) if len(region) > 1 else "",
-        markdown(pw),
-    ]).strip() + "\n"
+    picks = pick_regions(acquired) if acquired is not None else pd.DataFrame()
+    parts = [markdown(table[[c for c in main if c in table]]),
+             markdown(table[region]) if len(region) > 1 else "",
+             markdown(picks, digits=2) if not picks.empty else "",
+             markdown(pairwise(rounds))]
+    return "\n\n".join(p for p in parts if p) + "\n"
 
 
-if __name__ == "__main__":  # python -m geoal.report outputs/<name>/<run>/rounds.csv [...]
+if __name__ == "__main__":  # python -m geoal.report outputs/<name>/<parent run id> [...]
     import sys
+    from pathlib import Path
 
-    print(render_report(pd.concat([pd.read_csv(p) for p in sys.argv[1:]], ignore_index=True)))
+    lanes = [d for arg in sys.argv[1:] for d in sorted(Path(arg).glob("*-seed*"))]
+    rounds = pd.concat([pd.read_csv(d / "rounds.csv") for d in lanes], ignore_index=True)
+    acquired = pd.concat([pd.read_csv(d / "acquired.csv") for d in lanes], ignore_index=True)
+    print(render_report(rounds, acquired))

@@ -85,8 +85,11 @@ def test_parent_run_holds_the_comparison(flow_runs):
     for name in ("error_curves.png", "acquired_points.png", "latent_mf.png"):
         data = (folder / name).read_bytes()
         assert data[:8] == PNG and len(data) > 10_000, name
-    for name in ("rounds.csv", "lanes.csv", "comparison.csv", "pairwise.csv"):
+    for name in ("rounds.csv", "lanes.csv", "comparison.csv", "pairwise.csv", "acquired.csv",
+                 "pick_regions.csv"):
         assert len(pd.read_csv(folder / name)) > 0, name
+    assert len(pd.read_csv(folder / "acquired.csv")) == len(STRATEGIES) * 4 * 2  # k · R per lane
+    assert "| mf |" in (folder / "report.md").read_text()
     rounds = pd.read_csv(folder / "rounds.csv")
     assert len(rounds) == len(STRATEGIES) * (cfg.acquisition.rounds + 1)
     assert (folder / "config.yaml").read_text().startswith("name: tiny")
