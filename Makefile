@@ -31,6 +31,7 @@ bench: $(STAMP)
 	$(PY) -m pip install --quiet -c constraints.txt -e '.[dev,bench]'
 	$(PY) benchmarks/bench_mf_grid.py
 	$(PY) benchmarks/bench_geodesic.py
+	$(PY) benchmarks/bench_pendulum_render.py
 
 ui: $(STAMP)
 	$(PY) -m geoal.cli ui
