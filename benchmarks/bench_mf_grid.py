@@ -7,26 +7,16 @@ Run: .venv/bin/python benchmarks/bench_mf_grid.py      (2 threads, as on the CI 
 from __future__ import annotations
 
 import sys
-import time
 from pathlib import Path
 
 import torch
 from torch.autograd.functional import jacobian as autograd_jacobian
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import toy_model  # noqa: E402
+from common import best_of, toy_model  # noqa: E402
 
 from geoal.demo import latent_grid  # noqa: E402
 from geoal.geometry import half_logdet_of_jacobian, jacobian, log_magnification_factor  # noqa: E402
-
-
-def best_of(fn, repeats: int = 3) -> float:
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return min(times)
 
 
 def linear_flops(module: torch.nn.Module) -> int:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import torch
 
 from geoal import settings
@@ -26,3 +28,13 @@ def toy_model():
     for p in model.parameters():
         p.requires_grad_(False)
     return model, model.encoder_means(x)
+
+
+def best_of(fn, repeats: int = 3) -> float:
+    """The fastest of ``repeats`` wall times of ``fn()``, in seconds."""
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return min(times)
