@@ -16,8 +16,8 @@ train:
   lr: 2.0e-3
   batch_size: 150
   n_importance: 5
-  warmup_steps: 250
-  rbf_steps: 250
+  warmup_steps: 200
+  rbf_steps: 200
 acquisition:
   strategies: [mf, max_entropy, random]
   seeds: [0, 1]
