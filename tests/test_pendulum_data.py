@@ -65,11 +65,6 @@ def test_dataset_angles_lie_in_the_ranges_and_noise_is_clipped():
     np.testing.assert_array_equal(make_pendulum(n_images=3000, seed=1).images, data.images)
 
 
-def test_rendering_15000_images_is_fast_enough_to_not_matter():
-    data = make_pendulum()  # the paper's T; timed in benchmarks, here only that it completes
-    assert data.images.shape == (15_000, 256)
-
-
 @pytest.mark.parametrize(("t0", "t1", "way", "lo", "hi"), [
     (120.0, 200.0, "shorter", 120.0, 200.0),
     (280.0, 40.0, "shorter", 280.0, 400.0),  # through 0°: the shorter way is ccw, 120°
