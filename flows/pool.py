@@ -33,13 +33,12 @@ from geoal.data import load_dataset
 from geoal.demo import latent_grid
 from geoal.geometry import log_magnification_factor
 from geoal.pool import (
-    check_budget,
+    check_run,
     fit_round,
     load_round_zero,
     read_acquired,
     run_lane,
     save_round_zero,
-    training_set,
 )
 from geoal.tracking import Tracker
 
@@ -77,7 +76,7 @@ def lane(config: dict, strategy: str, seed: int, round0: str, folder: str,
     try:
         run_lane(cfg, load_dataset(cfg), get_strategy(strategy, cfg.acquisition), seed,
                  load_round_zero(Path(round0)), Path(folder),
-                 on_round=lambda r, metrics, _rows: tracker.log_metrics(run_id, metrics, step=r))
+                 on_round=lambda r, metrics: tracker.log_metrics(run_id, metrics, step=r))
         for name in ("acquired.csv", "rounds.csv"):
             tracker.log_file(run_id, Path(folder) / name)
         ok = True
@@ -101,9 +100,7 @@ def pool_active_learning(config: dict, uri: str | None = None, outputs: str | No
     cfg = _setup(config)
     acq = cfg.acquisition
     dataset = load_dataset(cfg)  # bad data or config fail here, before any run exists
-    for spec in acq.strategies:
-        get_strategy(spec, acq)
-    check_budget(cfg, dataset)
+    check_run(cfg, dataset)
 
     tracker = Tracker(cfg.name, uri)
     parent = tracker.start_parent(f"{cfg.name}-{cfg.digest()}", config,
@@ -185,7 +182,7 @@ def _figures(cfg, dataset, rounds: pd.DataFrame, out: Path, folders) -> dict:
     if cfg.model.z_dim == 2:
         fit = load_round_zero(out / f"seed-{seed}" / "round-0")
         model = fit.model
-        z = model.encoder_means(training_set(dataset, []))
+        z = model.encoder_means(torch.as_tensor(dataset.train))
         xs, ys, grid = latent_grid(z)
         with torch.no_grad():
             lmf = log_magnification_factor(model.embedding, grid).view(len(ys), len(xs))

@@ -54,12 +54,9 @@ def _run(args: argparse.Namespace) -> int:
         raise ConfigError(f"{args.config}: flow: the '{cfg.flow}' flow is not available yet; "
                           f"available: {', '.join(FLOWS)}")
     if cfg.flow == "pool":  # bad data, strategies or budget fail here, before Prefect or MLflow start
-        from geoal.acquisition import get_strategy
-        from geoal.pool import check_budget
+        from geoal.pool import check_run
 
-        check_budget(cfg, load_dataset(cfg))
-        for spec in cfg.acquisition.strategies:
-            get_strategy(spec, cfg.acquisition)
+        check_run(cfg, load_dataset(cfg))
     module, _, name = FLOWS[cfg.flow].partition(":")
     flow_fn = getattr(importlib.import_module(module), name)
     if not os.environ.get("PREFECT_API_URL"):

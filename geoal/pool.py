@@ -36,7 +36,7 @@ import numpy as np
 import pandas as pd
 import torch
 
-from geoal.acquisition import Strategy, threshold
+from geoal.acquisition import Strategy, get_strategy, threshold
 from geoal.config import ConfigError, ExperimentConfig
 from geoal.data import Dataset
 from geoal.data.toy import REGION_NAMES
@@ -75,6 +75,14 @@ def check_budget(cfg: ExperimentConfig, dataset: Dataset) -> None:
             f"acquisition: {cfg.acquisition.rounds} rounds × k = {cfg.acquisition.k} need {need} "
             f"pool points, the pool has {len(dataset.pool)}; lower acquisition.k or acquisition.rounds"
         )
+
+
+def check_run(cfg: ExperimentConfig, dataset: Dataset) -> None:
+    """Everything a run can reject before it starts: every strategy resolves, and the pool holds
+    the budget. Raises `ConfigError`."""
+    for spec in cfg.acquisition.strategies:
+        get_strategy(spec, cfg.acquisition)
+    check_budget(cfg, dataset)
 
 
 # ----------------------------------------------------------------------------- one round
@@ -208,7 +216,7 @@ def run_lane(
     seed: int,
     round_zero: RoundFit,
     lane_dir: Path,
-    on_round: Callable[[int, dict[str, float], pd.DataFrame], None] | None = None,
+    on_round: Callable[[int, dict[str, float]], None] | None = None,
 ) -> pd.DataFrame:
     """Rounds 0..R of one strategy × seed lane, starting from the seed's shared round-0 fit.
 
@@ -219,7 +227,7 @@ def run_lane(
         seed: the lane's seed.
         round_zero: the seed's round-0 model and metrics (shared by its strategies).
         lane_dir: folder for acquired.csv and rounds.csv (created).
-        on_round: called after each round with (round, metrics, that round's acquired rows).
+        on_round: called after each round with (round, metrics).
 
     Returns:
         rounds.csv as a frame: one row per round, columns round, strategy, seed and the metrics.
@@ -235,7 +243,6 @@ def run_lane(
         if r > 0:
             fit = fit_round(cfg, dataset, acquired, round_seed(seed, r),
                             init=fit.model if acq.warm_start else None)
-        rows = pd.DataFrame()
         if r < acq.rounds:
             gen = torch.Generator().manual_seed(derive_seed(seed, "acquire", strategy.name, r))
             idx, scores = acquire(strategy, fit.model, dataset, acquired, acq.k, gen)
@@ -249,7 +256,7 @@ def run_lane(
                  strategy.name, seed, r, acq.rounds, metrics["test_recon_error"],
                  metrics["tau"], metrics["alpha"], metrics["n_train"])
         if on_round is not None:
-            on_round(r, metrics, rows)
+            on_round(r, metrics)
     return read_rounds(lane_dir)
 
 
