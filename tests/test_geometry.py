@@ -178,3 +178,42 @@ def test_nn_solver_is_deterministic_and_leaves_global_rng_alone():
     torch.manual_seed(999)
     b = geodesic(sphere, z0, z1, method="nn", options=opts)
     assert torch.equal(a.points, b.points)
+
+
+def _ring(z: torch.Tensor) -> torch.Tensor:
+    """f(z) = (z, 50 (‖z‖ − 1)): leaving the unit circle costs 50 per unit of radius, so the
+    geodesic between two points of the circle is (nearly) the arc between them."""
+    return torch.cat([z, 50.0 * (z.norm(dim=-1, keepdim=True) - 1.0)], -1)
+
+
+@pytest.mark.parametrize("graph", ["knn", "grid+knn"])
+def test_graph_with_latents_follows_a_thin_manifold(graph):
+    """Closed form: on the circle the geodesic from 0° to 120° is the arc, length 2π/3, while
+    the straight line costs ≥ 2·50·0.5 under f. The latents' k-NN edges follow the arc.
+    (A polygon inscribed in the circle pays the barrier on its chords' sagitta, measured on the
+    dense resampling, so the length is bounded loosely; the curve itself must hug the circle.)"""
+    phi = torch.linspace(0, 2 * math.pi, 600, dtype=torch.float64)[:-1]
+    circle = torch.stack([phi.cos(), phi.sin()], 1)  # (599, 2), the "training latents"
+    z0, z1 = circle[0], torch.tensor([math.cos(2 * math.pi / 3), math.sin(2 * math.pi / 3)],
+                                     dtype=torch.float64)
+    opts = GeodesicOptions(graph=graph, grid_size=16, edge_subdivisions=8)
+    geo = geodesic(_ring, z0, z1, n_points=64, latents=circle, options=opts)
+    arc = 2 * math.pi / 3
+    assert curve_length(_ring, straight_line(z0, z1, 1024)) > 20 * arc  # the shortcut is dear
+    assert arc * 0.99 < geo.length < arc * 1.15
+    assert float((geo.points.norm(dim=1) - 1).abs().max()) < 0.02
+    angle = torch.atan2(geo.points[:, 1], geo.points[:, 0])
+    assert (angle.diff() > -1e-9).all()  # along the arc, never back
+
+
+def test_grid_and_knn_graph_joins_disconnected_islands():
+    """Two separated latent clusters: the k-NN graph alone is disconnected (a clear error, see
+    above); grid ∪ k-NN crosses the gap through the grid and still starts the straight line
+    for a linear map (whose geodesic is the segment)."""
+    g = torch.Generator().manual_seed(0)
+    left = torch.randn(30, 2, generator=g, dtype=torch.float64) * 0.1 - 5
+    right = torch.randn(30, 2, generator=g, dtype=torch.float64) * 0.1 + 5
+    geo = geodesic(linear, left[0], right[0], latents=torch.cat([left, right]),
+                   options=GeodesicOptions(graph="grid+knn", knn=3))
+    expected = float(linear((right[0] - left[0]).unsqueeze(0)).norm())
+    assert geo.length == pytest.approx(expected, rel=1e-4)

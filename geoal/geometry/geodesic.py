@@ -27,6 +27,7 @@ import numpy as np
 import torch
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
+from scipy.spatial import cKDTree
 from torch import nn
 
 from geoal.geometry.curve import curve_energy, resample, segment_lengths, straight_line
@@ -61,8 +62,8 @@ class GeodesicOptions:
     seed: int = 0
     """Seed of g_θ's initialisation in ``nn`` (the caller's global RNG is left untouched)."""
     graph: str = "grid"
-    """Latent graph of ``graph``: ``grid`` (a box around the ends and the latents) or ``knn``
-    (the given latents)."""
+    """Latent graph of ``graph``: ``grid`` (a box around the ends and the latents), ``knn``
+    (the given latents) or ``grid+knn`` (both, see `_graph`)."""
     grid_size: int = 48
     """Grid nodes per axis."""
     grid_pad: float = 0.25
@@ -230,45 +231,71 @@ def _edge_weights(
     return (y[:, 1:] - y[:, :-1]).norm(dim=-1).sum(-1).double().numpy()
 
 
+def _grid(
+    z0: torch.Tensor, z1: torch.Tensor, latents: torch.Tensor | None, opts: GeodesicOptions
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, float]:
+    """A 2-D grid over the ends and latents with an 8 + 8-neighbour stencil.
+
+    Returns:
+        nodes (n², 2), edge sources (E,), edge targets (E,), cell size.
+    """
+    ends = torch.stack([z0, z1])  # (2, d)
+    box = ends if latents is None else torch.cat([ends, latents.to(z0.dtype)])
+    lo, hi = box.min(0).values, box.max(0).values
+    pad = opts.grid_pad * float((hi - lo).max().clamp(min=1e-6))
+    if z0.shape[0] != 2:
+        raise GeodesicError("the grid graph is 2-D; use graph='knn' for other latent dimensions")
+    n = opts.grid_size
+    axes = [torch.linspace(float(lo[i]) - pad, float(hi[i]) + pad, n, dtype=z0.dtype) for i in range(2)]
+    gi, gj = torch.meshgrid(torch.arange(n), torch.arange(n), indexing="ij")
+    nodes = torch.stack([axes[0][gi.flatten()], axes[1][gj.flatten()]], 1)  # (n², 2)
+    src, dst = [], []
+    for di, dj in [(1, 0), (0, 1), (1, 1), (1, -1), (1, 2), (2, 1), (1, -2), (2, -1)]:
+        ok = (gi + di < n) & (gj + dj >= 0) & (gj + dj < n)
+        a = (gi * n + gj)[ok]
+        src.append(a)
+        dst.append(a + di * n + dj)
+    cell = float(max(axes[0][1] - axes[0][0], axes[1][1] - axes[1][0]))
+    return nodes, torch.cat(src), torch.cat(dst), cell
+
+
+def _knn_edges(nodes: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Each node to its k nearest other nodes (a k-d tree, so N need not fit N² memory)."""
+    k = min(k, len(nodes) - 1)
+    _, nbr = cKDTree(nodes.double().numpy()).query(nodes.double().numpy(), k=k + 1)
+    nbr = torch.as_tensor(nbr[:, 1:], dtype=torch.long)  # (N, k), self dropped
+    return torch.arange(len(nodes)).repeat_interleave(k), nbr.flatten()
+
+
 def _graph(
     f: Map, z0: torch.Tensor, z1: torch.Tensor, latents: torch.Tensor | None, opts: GeodesicOptions
 ) -> torch.Tensor:
-    """Dijkstra on a grid or k-NN latent graph; returns the path's nodes (P, d)."""
+    """Dijkstra on a grid, k-NN or grid ∪ k-NN latent graph; returns the path's nodes (P, d).
+
+    ``grid+knn``: the grid's nodes and stencil edges plus k-NN edges over the grid nodes and the
+    latents together — the latents let the path follow thin data manifolds that the grid cuts
+    across, and the grid keeps data islands connected through the empty space between them.
+    """
     ends = torch.stack([z0, z1])  # (2, d)
-    if opts.graph == "grid":
-        box = ends if latents is None else torch.cat([ends, latents.to(z0.dtype)])
-        lo, hi = box.min(0).values, box.max(0).values
-        pad = opts.grid_pad * float((hi - lo).max().clamp(min=1e-6))
-        axes = [torch.linspace(float(lo[i]) - pad, float(hi[i]) + pad, opts.grid_size, dtype=z0.dtype)
-                for i in range(z0.shape[0])]
-        if len(axes) != 2:
-            raise GeodesicError("the grid graph is 2-D; use graph='knn' for other latent dimensions")
-        n = opts.grid_size
-        gi, gj = torch.meshgrid(torch.arange(n), torch.arange(n), indexing="ij")
-        nodes = torch.stack([axes[0][gi.flatten()], axes[1][gj.flatten()]], 1)  # (n², 2)
-        src, dst = [], []
-        for di, dj in [(1, 0), (0, 1), (1, 1), (1, -1), (1, 2), (2, 1), (1, -2), (2, -1)]:
-            ok = (gi + di < n) & (gj + dj >= 0) & (gj + dj < n)
-            a = (gi * n + gj)[ok]
-            src.append(a)
-            dst.append(a + di * n + dj)
-        src, dst = torch.cat(src), torch.cat(dst)
-        cell = float(max(axes[0][1] - axes[0][0], axes[1][1] - axes[1][0]))
+    attach_radius, attach_k = None, None
+    if opts.graph in ("grid", "grid+knn"):
+        nodes, src, dst, cell = _grid(z0, z1, latents, opts)
         attach_radius = 1.5 * cell
-        attach_k = None
+        if opts.graph == "grid+knn":
+            if latents is None or len(latents) < 2:
+                raise GeodesicError("graph='grid+knn' needs latents=(N, d) training latents")
+            nodes = torch.cat([nodes, latents.to(z0.dtype)])
+            ks, kd = _knn_edges(nodes, opts.knn)
+            src, dst = torch.cat([src, ks]), torch.cat([dst, kd])
+            attach_radius, attach_k = None, opts.knn
     elif opts.graph == "knn":
         if latents is None or len(latents) < 2:
             raise GeodesicError("graph='knn' needs latents: pass latents=(N, d) training latents")
         nodes = latents.to(z0.dtype)
-        k = min(opts.knn, len(nodes) - 1)
-        dist = torch.cdist(nodes, nodes)
-        dist.fill_diagonal_(float("inf"))
-        nbr = dist.topk(k, largest=False).indices  # (N, k)
-        src = torch.arange(len(nodes)).repeat_interleave(k)
-        dst = nbr.flatten()
-        attach_radius, attach_k = None, k
+        src, dst = _knn_edges(nodes, opts.knn)
+        attach_k = min(opts.knn, len(nodes) - 1)
     else:
-        raise GeodesicError(f"unknown graph {opts.graph!r}: use 'grid' or 'knn'")
+        raise GeodesicError(f"unknown graph {opts.graph!r}: use 'grid', 'knn' or 'grid+knn'")
     N = len(nodes)
     # attach z0 (node N) and z1 (node N + 1) to the graph
     for e, z in enumerate((z0, z1)):
