@@ -71,7 +71,9 @@ class PendulumDataConfig(_Strict):
     """Selects the pendulum simulator."""
     n_images: PositiveInt = 15000
     """Number of training images T (paper: 15·10³)."""
-    ranges_deg: Annotated[tuple[tuple[float, float], ...], Field(strict=False)] = (
+    ranges_deg: Annotated[
+        tuple[Annotated[tuple[float, float], Field(strict=False)], ...], Field(strict=False)
+    ] = (
         (0.0, 150.0),
         (180.0, 330.0),
     )
@@ -156,7 +158,12 @@ class TrainConfig(_Strict):
     """Phase 1 steps with a learned global decoder variance, before the RBF head is switched on.
     Not in the paper: training the RBF head from step 0 collapses (see geoal.model.training)."""
     rbf_steps: PositiveInt = 1000
-    """Phase 2 steps with the RBF precision head, trained jointly with the networks (paper)."""
+    """Phase 2 steps with the RBF precision head (trained as ``rbf_phase`` says)."""
+    rbf_phase: Literal["joint", "variance"] = "joint"
+    """What phase 2 trains: ``joint`` — the RBF weights with the encoder and decoder mean (the
+    paper's joint update); ``variance`` — the RBF weights only, encoder and decoder mean frozen
+    at their warm-up values (a deviation: the two-stage recipe of Arvanitidis et al. 2018; the
+    image pendulum needs it, see configs/pendulum.yaml)."""
     centre_refresh_every: PositiveInt = 250
     """Refresh the RBF centres by K-means every n phase-2 steps (the paper's n; value not given)."""
     lr_decay_fraction: Annotated[float, Field(ge=0, le=1)] = 0.3
@@ -165,6 +172,11 @@ class TrainConfig(_Strict):
     """Learning rate at the end of the decay, as a fraction of lr."""
     init_std_fraction: PositiveFloat = 0.2
     """Initial global decoder std as a fraction of the data's per-dimension std (start low)."""
+    warmup_std: PositiveFloat | None = None
+    """A fixed decoder std for every dimension during the warm-up, not learned (None: learn a
+    global std from ``init_std_fraction``). Not in the paper: a fixed, larger σ weighs the prior
+    more — on the image pendulum it gives two clean arcs where a learned σ (→ 0.03) curls and
+    crosses them (measured, see configs/pendulum.yaml)."""
     max_retries: Annotated[int, Field(ge=0)] = 2
     """Retrainings from a derived seed when a training fails (see failure_mse_ratio)."""
     failure_mse_ratio: PositiveFloat = 0.5
@@ -235,6 +247,44 @@ class AcquisitionConfig(_Strict):
         return self
 
 
+class StreamConfig(_Strict):
+    """Stream-based active learning (paper Sections pendulum_experiment, robot_experiment):
+    geodesics between anchor states, MF against τ, a demonstration where it exceeds."""
+
+    anchors: Annotated[tuple[float, ...], Field(min_length=2, strict=False)] = (
+        40.0, 120.0, 200.0, 280.0,
+    )
+    """Anchor states A1, A2, … in the data's own units (pendulum: angles in degrees; paper:
+    40, 120, 200, 280). The start and end latents of a trajectory are the encoder means of the
+    anchors' clean observations."""
+    cyclic: bool = True
+    """Trajectories join consecutive anchors and the last to the first (A1→A2, …, An→A1)."""
+    rounds: PositiveInt = 3
+    """Most retrainings: round 0 trains on the data set, each later round adds the requested
+    demonstrations and retrains; the loop stops early when no trajectory exceeds τ."""
+    demo_frames: PositiveInt = 100
+    """Frames of one requested demonstration (the movement between the pair's anchors)."""
+    demos_per_request: PositiveInt = 1
+    """Demonstrations recorded per exceeding trajectory and round (each with its own noise)."""
+    geodesic_method: Literal["graph+discrete", "discrete", "graph", "nn"] = "graph+discrete"
+    """Geodesic solver (`geoal.geometry.geodesic`)."""
+    geodesic_graph: Literal["grid+knn", "knn", "grid"] = "grid+knn"
+    """Graph of the geodesic's start (`geoal.geometry.GeodesicOptions.graph`): ``grid+knn`` adds
+    the training latents' k-NN edges to the grid, so the start can follow thin data manifolds
+    (the pendulum's arcs) that a coarse grid cuts across, and still cross between them."""
+    geodesic_points: Annotated[int, Field(ge=3)] = 64
+    """Points of the optimised curve (32 cut the corners of the pendulum's curled arcs: the
+    refined curve was 12 % longer than the data path it should follow, measured)."""
+    geodesic_subdivisions: PositiveInt = 8
+    """Chords per graph edge when weighing it (`GeodesicOptions.edge_subdivisions`): a grid
+    edge across a thin high-MF gap measured with 2 chords skips the gap and looks cheap."""
+    geodesic_graph_latents: PositiveInt = 3000
+    """At most this many training latents (every n-th) enter the geodesic's graph."""
+    frames: Annotated[int, Field(ge=2)] = 24
+    """Decoded frames per trajectory, equally spaced in latent arc length: the image strips and
+    the smoothness figures (largest angle jump, largest consecutive-frame distance)."""
+
+
 # ----------------------------------------------------------------------------- experiment
 
 
@@ -258,6 +308,8 @@ class ExperimentConfig(_Strict):
     stream-based pendulum / Panda experiments."""
     acquisition: AcquisitionConfig = AcquisitionConfig()
     """Pool-based active learning (flow = pool)."""
+    stream: StreamConfig = StreamConfig()
+    """Stream-based active learning (flow = pendulum, panda)."""
     torch_threads: PositiveInt | None = None
     """torch intra-op threads, set once at the entry point (None: torch's default). Training
     numerics depend on it; results are deterministic per thread count."""

@@ -36,12 +36,12 @@ import numpy as np
 import pandas as pd
 import torch
 
-from geoal.acquisition import Strategy, get_strategy, threshold
+from geoal.acquisition import Strategy, get_strategy
 from geoal.config import ConfigError, ExperimentConfig
 from geoal.data import Dataset
 from geoal.data.toy import REGION_NAMES
-from geoal.geometry import log_magnification_factor
-from geoal.model import IWAE, calibrate_alpha, load_model, save_model, train_iwae
+from geoal.fit import fit
+from geoal.model import IWAE, load_model, save_model
 from geoal.seeding import derive_seed
 
 log = logging.getLogger(__name__)
@@ -121,25 +121,9 @@ def fit_round(
     init: IWAE | None = None,
 ) -> RoundFit:
     """Train on the training set ∪ acquired, calibrate α, compute τ and the test errors."""
-    x = training_set(dataset, acquired)
-    result = train_iwae(cfg, x, seed=seed, init=init)
-    model = result.model
-    z = model.encoder_means(x)  # (N, d)
-    calib = calibrate_alpha(model, z, cfg.calibration)
-    with torch.no_grad():
-        tau = threshold(log_magnification_factor(model.embedding, z).exp())
-    metrics = {
-        **region_errors(model, dataset),
-        "train_neg_bound": result.history[-1]["neg_bound"] if result.history else float("nan"),
-        "tau": tau,
-        "alpha": calib.alpha,
-        "alpha_residual": calib.residual,
-        "n_train": float(len(x)),
-        "train_seconds": result.seconds,
-        "attempts": float(result.attempts),
-        "training_failed": float(result.failed),
-    }
-    return RoundFit(model, metrics)
+    result = fit(cfg, training_set(dataset, acquired), seed, init)
+    metrics = {**region_errors(result.model, dataset), **result.metrics()}
+    return RoundFit(result.model, metrics)
 
 
 def round_seed(seed: int, round_: int) -> int:

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from geoal.config import ConfigError, load_config
+from geoal.config import ConfigError, config_from_dict, load_config
 
 CONFIGS = sorted(Path(__file__).resolve().parent.parent.glob("configs/*.yaml"))
 
@@ -17,6 +17,13 @@ CONFIGS = sorted(Path(__file__).resolve().parent.parent.glob("configs/*.yaml"))
 def test_shipped_configs_validate(path):
     cfg = load_config(path)
     assert cfg.name
+
+
+@pytest.mark.parametrize("path", CONFIGS, ids=lambda p: p.name)
+def test_configs_survive_the_json_round_trip(path):
+    """Flows receive the config as JSON (lists, not tuples); it must come back equal."""
+    cfg = load_config(path)
+    assert config_from_dict(cfg.model_dump(mode="json")) == cfg
 
 
 def test_paper_tables_are_carried():

@@ -67,7 +67,8 @@ class IWAEModule(L.LightningModule):
             self.model.refresh_centres(self.x_train)
 
     def configure_optimizers(self):
-        opt = torch.optim.Adam(self.model.parameters(), lr=self.cfg.lr)
+        params = [p for p in self.model.parameters() if p.requires_grad]
+        opt = torch.optim.Adam(params, lr=self.cfg.lr)
         sched = torch.optim.lr_scheduler.LambdaLR(
             opt,
             lambda s: lr_factor(
@@ -168,17 +169,36 @@ def train_once(
         with torch.no_grad():
             model.rbf.alpha.fill_(cfg.model.alpha)
         model.refresh_centres(x_train)
-        _fit(model, cfg.train, x_train, cfg.train.rbf_steps, seed, "rbf", history)
+        _fit_rbf_phase(model, cfg.train, x_train, seed, history)
         return model.eval(), history
     model = IWAE(cfg.model)
     with torch.no_grad():  # start the warm-up variance low (it learns slowly from neutral)
         std = x_train.std(0).clamp(min=1e-3) * cfg.train.init_std_fraction
+        if cfg.train.warmup_std is not None:  # deviation (named in TrainConfig): σ fixed
+            std = torch.full_like(std, cfg.train.warmup_std)
         model.log_std_global.copy_(std.log())
+    model.log_std_global.requires_grad_(cfg.train.warmup_std is None)
     if cfg.train.warmup_steps:
         _fit(model, cfg.train, x_train, cfg.train.warmup_steps, seed, "warmup", history)
+    model.log_std_global.requires_grad_(True)
     model.switch_to_rbf(x_train, seed=seed)
-    _fit(model, cfg.train, x_train, cfg.train.rbf_steps, seed, "rbf", history)
+    _fit_rbf_phase(model, cfg.train, x_train, seed, history)
     return model.eval(), history
+
+
+def _fit_rbf_phase(
+    model: IWAE, cfg: TrainConfig, x_train: torch.Tensor, seed: int, history: list[dict]
+) -> None:
+    """Phase 2. With ``rbf_phase = variance`` (a deviation from the paper's joint update) the
+    encoder and decoder mean are frozen for the phase and unfrozen after it."""
+    frozen = [model.encoder, model.decoder_mean] if cfg.rbf_phase == "variance" else []
+    for module in frozen:
+        module.requires_grad_(False)
+    try:
+        _fit(model, cfg, x_train, cfg.rbf_steps, seed, "rbf", history)
+    finally:
+        for module in frozen:
+            module.requires_grad_(True)
 
 
 def train_iwae(
