@@ -44,8 +44,8 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
-FLOWS = {"pool": "flows.pool:pool_active_learning"}
-"""Flows by the config's ``flow`` field (pendulum and panda come with their issues)."""
+FLOWS = {"pool": "flows.pool:pool_active_learning", "pendulum": "flows.pendulum:pendulum_stream"}
+"""Flows by the config's ``flow`` field (panda comes with its issue)."""
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -57,15 +57,24 @@ def _run(args: argparse.Namespace) -> int:
         from geoal.pool import check_run
 
         check_run(cfg, load_dataset(cfg))
+    if cfg.flow == "pendulum":
+        from flows.pendulum import check_pendulum
+
+        check_pendulum(cfg)
     module, _, name = FLOWS[cfg.flow].partition(":")
     flow_fn = getattr(importlib.import_module(module), name)
     if not os.environ.get("PREFECT_API_URL"):
         log.info("starting Prefect's temporary local API (about 10 s; set PREFECT_API_URL to use a server)")
     result = flow_fn(cfg.model_dump(mode="json"))
-    table = pd.DataFrame(result["comparison"])
-    cols = [c for c in ("strategy", "seeds", "final_mean", "final_std", "auc_mean", "auc_std",
-                        "auc_ratio_random", "wins_random") if c in table]
     print()
+    if "comparison" in result:
+        table = pd.DataFrame(result["comparison"])
+        cols = [c for c in ("strategy", "seeds", "final_mean", "final_std", "auc_mean", "auc_std",
+                            "auc_ratio_random", "wins_random") if c in table]
+    else:  # a stream flow: one row per (round, trajectory)
+        table = pd.DataFrame(result["trajectories"])
+        cols = [c for c in ("round", "pair", "max_mf_over_tau", "exceeds", "max_angle_jump",
+                            "max_frame_distance") if c in table]
     print(report.markdown(table[cols]))
     print(f"\nparent run {result['parent_run_id']} (experiment '{cfg.name}', "
           f"store {settings.mlflow_tracking_uri()})")

@@ -50,6 +50,9 @@ def latent_mf_map(
     latent_colors: np.ndarray | None = None,
     title: str = "log magnification factor",
     marks: dict[str, np.ndarray] | None = None,
+    latent_cmap: str = "viridis",
+    latent_label: str | None = None,
+    point_labels: dict[str, np.ndarray] | None = None,
 ) -> Figure:
     """The paper's greyscale MF map: log MF over a latent grid (dark = high), with training
     latents and curves (e.g. geodesics) on top.
@@ -63,13 +66,18 @@ def latent_mf_map(
         curve_labels: legend labels of the curves.
         latent_colors: (N,) values to colour the latents by (e.g. a true angle).
         marks: label → (M, 2) latents drawn as markers (e.g. acquired points).
+        latent_cmap: colour map of ``latent_colors`` (e.g. ``hsv`` for an angle).
+        latent_label: colour bar label of ``latent_colors`` (None: no colour bar).
+        point_labels: text → (2,) latent, drawn as a labelled black marker (e.g. A1…A4).
     """
     fig, ax = plt.subplots(figsize=(5.5, 4.5), constrained_layout=True)
     mesh = ax.pcolormesh(xs, ys, log_mf, cmap="Greys", shading="auto", rasterized=True)
     fig.colorbar(mesh, ax=ax, label="log MF")
     if latents is not None:
-        kw = {"c": latent_colors, "cmap": "viridis"} if latent_colors is not None else {"c": "tab:blue"}
-        ax.scatter(latents[:, 0], latents[:, 1], s=2, alpha=0.4, rasterized=True, **kw)
+        kw = {"c": latent_colors, "cmap": latent_cmap} if latent_colors is not None else {"c": "tab:blue"}
+        dots = ax.scatter(latents[:, 0], latents[:, 1], s=2, alpha=0.4, rasterized=True, **kw)
+        if latent_colors is not None and latent_label:
+            fig.colorbar(dots, ax=ax, label=latent_label)
     labels = list(curve_labels) + [None] * (len(curves) - len(curve_labels))
     palette = ["tab:red", "tab:orange", "tab:green", "tab:purple", "tab:cyan", "tab:pink"]
     for i, (curve, label) in enumerate(zip(curves, labels, strict=True)):
@@ -79,6 +87,10 @@ def latent_mf_map(
     for j, (label, pts) in enumerate((marks or {}).items()):
         ax.scatter(pts[:, 0], pts[:, 1], s=22, marker="xP^sv"[j % 5],
                    color=palette[(len(curves) + j) % len(palette)], label=label, zorder=3)
+    for text, p in (point_labels or {}).items():
+        ax.plot(p[0], p[1], "k*", ms=11, mec="w", zorder=4)
+        ax.annotate(text, (p[0], p[1]), xytext=(5, 5), textcoords="offset points",
+                    fontsize=10, weight="bold", color="k", zorder=4)
     if any(labels) or marks:
         ax.legend(loc="upper right", fontsize=8)
     ax.set(xlabel="$z_1$", ylabel="$z_2$", title=title, xlim=(xs[0], xs[-1]), ylim=(ys[0], ys[-1]))
@@ -109,6 +121,41 @@ def mf_profile(
         ax.axhline(tau, color="tab:red", ls="--", lw=1, label=f"τ = {tau:.3g}")
     ax.set(xlabel="t (fraction of the curve)", ylabel="MF", title=title, yscale="log")
     ax.legend(fontsize=8)
+    return fig
+
+
+def image_strips(
+    strips: dict[str, np.ndarray],
+    marked: dict[str, np.ndarray] | None = None,
+    side: int = 16,
+    title: str = "Decoded trajectories",
+) -> Figure:
+    """One row of images per trajectory (the paper's Fig. pendulum_recon), frames whose MF
+    exceeds τ outlined in red.
+
+    Args:
+        strips: row label → (F, side²) images in [0, 1].
+        marked: row label → (F,) bool, frames to outline.
+        side: image side in pixels.
+    """
+    n_rows = len(strips)
+    n_cols = max(len(v) for v in strips.values())
+    fig, axes = plt.subplots(n_rows, n_cols, figsize=(0.42 * n_cols + 0.8, 0.5 * n_rows + 0.5),
+                             squeeze=False, gridspec_kw={"wspace": 0.05, "hspace": 0.1})
+    for row, (label, frames) in zip(axes, strips.items(), strict=True):
+        flags = (marked or {}).get(label, np.zeros(len(frames), bool))
+        for c, ax in enumerate(row):
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if c >= len(frames):
+                ax.axis("off")
+                continue
+            ax.imshow(frames[c].reshape(side, side), cmap="gray", vmin=0, vmax=1)
+            for spine in ax.spines.values():
+                spine.set_color("tab:red" if flags[c] else "0.6")
+                spine.set_linewidth(2.0 if flags[c] else 0.5)
+        row[0].set_ylabel(label, rotation=0, ha="right", va="center", fontsize=9)
+    fig.suptitle(title, fontsize=10)
     return fig
 
 

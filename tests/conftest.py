@@ -38,5 +38,14 @@ def trained_toy(toy_data):
 
 
 @pytest.fixture(scope="session")
+def prefect_api():
+    """Prefect's test harness (a real, temporary API) shared by every flow test."""
+    from prefect.testing.utilities import prefect_test_harness
+
+    with prefect_test_harness(server_startup_timeout=120):
+        yield
+
+
+@pytest.fixture(scope="session")
 def calibration_config():
     return CalibrationConfig()

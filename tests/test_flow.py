@@ -10,7 +10,6 @@ import sys
 import numpy as np
 import pandas as pd
 import pytest
-from prefect.testing.utilities import prefect_test_harness
 
 from geoal.config import AcquisitionConfig, NpzDataConfig, ToyDataConfig
 from geoal.data import load_dataset
@@ -19,12 +18,6 @@ from tests.conftest import tiny_config
 
 STRATEGIES = ("mf", "max_entropy", "random", "max_loss", "mf_diverse")
 PNG = b"\x89PNG\r\n\x1a\n"
-
-
-@pytest.fixture(scope="session")
-def prefect_api():
-    with prefect_test_harness(server_startup_timeout=120):
-        yield
 
 
 @pytest.fixture(scope="session")

@@ -1,0 +1,133 @@
+"""Stream-based active learning: the pairs, the pendulum oracle's demonstrations and smoothness
+figures against the renderer, and the pendulum flow end to end on a tiny config (a real Prefect
+API and a real MLflow sqlite store in a temporary folder)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from geoal.config import ExperimentConfig, ModelConfig, PendulumDataConfig, StreamConfig, TrainConfig
+from geoal.data.pendulum import PendulumOracle, angle_difference, recover_angle, render
+from geoal.stream import pair_name, pairs
+from geoal.tracking import Tracker
+
+PAIRS = ("A1A2", "A2A3", "A3A4", "A4A1")
+
+
+def test_pairs_are_consecutive_and_close_the_cycle():
+    assert pairs(4, cyclic=True) == [(0, 1), (1, 2), (2, 3), (3, 0)]
+    assert pairs(4, cyclic=False) == [(0, 1), (1, 2), (2, 3)]
+    assert pairs(2, cyclic=True) == [(0, 1)]  # A2→A1 would repeat A1→A2
+    assert [pair_name(i, j) for i, j in pairs(4, True)] == list(PAIRS)
+
+
+def test_oracle_demonstrates_the_shorter_way_within_the_interval():
+    oracle = PendulumOracle((40.0, 120.0, 200.0, 280.0))
+    demo = oracle.demonstrate(3, 0, n_frames=60, seed=1)  # A4 → A1: 280° → 40° through 0°
+    angles = demo.states[:, 0]
+    assert demo.observations.shape == (60, 256) and demo.states.shape == (60, 1)
+    assert ((angles >= 280.0) | (angles <= 40.0)).all()
+    assert angles[0] == pytest.approx(280.0) and angles[-1] == pytest.approx(40.0)
+    # the observations are the states' images plus the data set's noise, nothing else
+    residual = demo.observations - render(angles)
+    assert 0.02 < residual.std() < 0.05 and np.abs(residual).max() <= 1.0
+
+
+def test_smoothness_of_a_clean_rotation_and_of_a_jump():
+    """Frames rendered 5° apart: the largest decoded-angle jump is 5° (to the 0.25° template
+    grid) and the largest frame distance is the renderer's; a skipped stretch shows as a jump."""
+    oracle = PendulumOracle((40.0, 120.0))
+    smooth = render(np.arange(40.0, 121.0, 5.0))
+    m = oracle.measure(smooth)
+    assert m["max_angle_jump"] == pytest.approx(5.0, abs=0.5)
+    assert m["max_frame_distance"] == pytest.approx(
+        float(np.linalg.norm(np.diff(smooth, axis=0), axis=1).max()), rel=1e-6)
+    jumpy = render(np.array([40.0, 45.0, 50.0, 110.0, 115.0, 120.0]))
+    assert oracle.measure(jumpy)["max_angle_jump"] == pytest.approx(60.0, abs=0.5)
+    # across 0°: 350° → 10° is a 20° step, not 340°
+    assert oracle.measure(render(np.array([350.0, 10.0])))["max_angle_jump"] == pytest.approx(20.0, abs=0.5)
+    assert np.abs(angle_difference(recover_angle(smooth), np.arange(40.0, 121.0, 5.0))).max() <= 0.25
+
+
+def tiny_pendulum(rounds: int = 1) -> ExperimentConfig:
+    """The pendulum flow shrunk to about a minute: 3000 images, a small model, 1 retraining."""
+    return ExperimentConfig(
+        name="tiny-pendulum", flow="pendulum", torch_threads=2,
+        data=PendulumDataConfig(n_images=3000),
+        model=ModelConfig(x_dim=256, encoder_hidden=128, decoder="residual", decoder_hidden=64,
+                          decoder_layers=2, mean_activation="sigmoid", bandwidth="cluster_spread",
+                          n_centres=64),
+        train=TrainConfig(lr=1e-3, batch_size=64, warmup_std=0.4, warmup_steps=400,
+                          rbf_phase="variance", rbf_steps=100, centre_refresh_every=100,
+                          max_retries=0),
+        stream=StreamConfig(rounds=rounds, demo_frames=30, frames=12, geodesic_points=32,
+                            geodesic_graph_latents=1000),
+    )
+
+
+@pytest.fixture(scope="module")
+def pendulum_run(prefect_api, tmp_path_factory):
+    from flows.pendulum import pendulum_stream
+
+    root = tmp_path_factory.mktemp("pendulum")
+    cfg = tiny_pendulum()
+    uri = f"sqlite:///{root / 'store' / 'mlflow.db'}"
+    result = pendulum_stream(cfg.model_dump(mode="json"), uri=uri, outputs=str(root / "out"))
+    return cfg, Tracker(cfg.name, uri), result
+
+
+def test_flow_queries_retrains_and_logs_every_round(pendulum_run):
+    """Round 0 must find a pair above τ (the 30° gaps of R1 ∪ R2 are crossed by A2→A3 and
+    A4→A1); its demonstrations join round 1's data, and every metric is logged per round."""
+    cfg, tracker, result = pendulum_run
+    rounds = result["rounds"]
+    run = tracker.client.get_run(result["parent_run_id"])
+    assert run.info.status == "FINISHED"
+    first = rounds[0]
+    assert first["n_exceeding"] >= 1, "no trajectory exceeded τ at round 0: nothing to query"
+    assert len(rounds) == 2  # one query-and-retrain cycle (rounds = 1)
+    n_requested = len(first["requested"].split())
+    assert first["n_demonstrations"] == n_requested == first["n_exceeding"]
+    assert rounds[1]["n_train"] == cfg.data.n_images + n_requested * cfg.stream.demo_frames
+    keys = ["n_demonstrations", "tau", "alpha"] + [
+        f"{m}_{p}" for p in PAIRS for m in ("max_mf_over_tau", "max_angle_jump", "max_frame_distance")]
+    for key in keys:
+        hist = tracker.metric_history(result["parent_run_id"], key)
+        assert [s for s, _ in hist] == [0, 1], key
+        assert [v for _, v in hist] == pytest.approx([r[key] for r in rounds]), key
+    # the exceed decision is exactly max MF / τ > 1
+    for row in result["trajectories"]:
+        assert row["exceeds"] == (row["max_mf_over_tau"] > 1.0)
+
+
+def test_flow_keeps_every_demonstration_with_its_provenance(pendulum_run):
+    from pathlib import Path
+
+    from geoal.stream import read_demos
+
+    cfg, _, result = pendulum_run
+    demos = read_demos(Path(result["out"]))
+    requested = result["rounds"][0]["requested"].split()
+    assert len(demos["observations"]) == len(requested) * cfg.stream.demo_frames
+    assert set(demos["round"].tolist()) == {0}
+    anchors = np.asarray(cfg.stream.anchors)
+    for k in np.unique(demos["pair"]):
+        i, j = pairs(len(anchors), cfg.stream.cyclic)[k]
+        assert pair_name(i, j) in requested
+        angles = demos["states"][demos["pair"] == k, 0]
+        assert angles[0] == pytest.approx(anchors[i]) and angles[-1] == pytest.approx(anchors[j])
+    # each stored image is its stored angle's rendering plus noise
+    residual = demos["observations"] - render(demos["states"][:, 0])
+    assert residual.std() < 0.05
+
+
+def test_flow_logs_the_three_figures_per_round(pendulum_run):
+    _, tracker, result = pendulum_run
+    folder = tracker.artifact_dir(result["parent_run_id"])
+    for r in range(len(result["rounds"])):
+        for name in ("latent_mf.png", "strips.png", "mf_profiles.png"):
+            data = (folder / f"round-{r}" / name).read_bytes()
+            assert data.startswith(b"\x89PNG\r\n\x1a\n") and len(data) > 5000, name
+    for name in ("rounds.csv", "trajectories.csv", "demos.npz"):
+        assert (folder / name).stat().st_size > 0
