@@ -5,7 +5,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: venv demo test test-slow lint bench ui clean
+.PHONY: venv demo pendulum test test-slow lint bench ui clean
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -17,6 +17,9 @@ venv: $(STAMP)
 
 demo: $(STAMP)
 	$(PY) -m geoal.cli run configs/toy-quick.yaml
+
+pendulum: $(STAMP)
+	$(PY) -m geoal.cli run configs/pendulum-quick.yaml
 
 test: $(STAMP)
 	$(PY) -m pytest

@@ -2,9 +2,10 @@
 # stream-based active learning along geodesics between A1…A4 = 40°, 120°, 200°, 280°.
 # The paper's table: 256 inputs, encoder 2 tanh FC × 512, decoder 10 residual × 128 with a
 # sigmoid mean and RBF variance, lr 1e-4, K = 5, batch 32. Step counts are not in the paper;
-# at lr 1e-4 and batch 32 the warm-up needs ~10× the quick config's steps (a 1000-step probe had
+# at lr 1e-4 and batch 32 the warm-up is given 10× the quick config's steps (a 1000-step probe had
 # not started to learn: reconstruction MSE 0.0251 vs data variance 0.0259).
-# Three choices beyond the paper, each measured on this data (see README "Pendulum"):
+# Three choices beyond the paper, each measured on this data (README, "Stream-based active
+# learning: the pendulum"):
 #   train.warmup_std 0.4   — a fixed warm-up σ; a learned one (→ 0.03) curls the arcs across
 #                            each other, and geodesics then jump between the folds
 #   train.rbf_phase variance — the joint RBF phase spread the latents ≈ ×10 and tangled the arcs

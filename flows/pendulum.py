@@ -81,10 +81,10 @@ def round_figures(cfg: ExperimentConfig, record: StreamRound, angles: np.ndarray
             curve_labels=[f"{t.name} ({t.max_mf_over_tau:.2g}τ)" for t in trajs],
             latent_colors=angles, latent_cmap="hsv", latent_label="true angle (°)",
             point_labels={k: v for k, v in ends.items() if v is not None},
-            title=f"{cfg.name}: log MF and geodesics ({tag})"),
+            title=f"log MF and geodesics, round {record.round}"),
         "strips.png": plots.image_strips(
             {t.name: t.frames for t in trajs}, {t.name: t.frame_mf > t.tau for t in trajs},
-            title=f"{cfg.name}: decoded geodesics, MF > τ outlined ({tag})"),
+            title=f"{cfg.name}: decoded geodesics, frames with MF > τ outlined ({tag})"),
         "mf_profiles.png": plots.mf_profile(
             np.stack([t.geodesic.t.numpy() for t in trajs]), np.stack([t.geodesic.mf.numpy() for t in trajs]),
             record.fit.tau, labels=[t.name for t in trajs],

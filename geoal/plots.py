@@ -89,11 +89,12 @@ def latent_mf_map(
                    color=palette[(len(curves) + j) % len(palette)], label=label, zorder=3)
     for text, p in (point_labels or {}).items():
         ax.plot(p[0], p[1], "k*", ms=11, mec="w", zorder=4)
-        ax.annotate(text, (p[0], p[1]), xytext=(5, 5), textcoords="offset points",
+        ax.annotate(text, (p[0], p[1]), xytext=(5, -12), textcoords="offset points",
                     fontsize=10, weight="bold", color="k", zorder=4)
     if any(labels) or marks:
         ax.legend(loc="upper right", fontsize=8)
-    ax.set(xlabel="$z_1$", ylabel="$z_2$", title=title, xlim=(xs[0], xs[-1]), ylim=(ys[0], ys[-1]))
+    ax.set(xlabel="$z_1$", ylabel="$z_2$", xlim=(xs[0], xs[-1]), ylim=(ys[0], ys[-1]))
+    ax.set_title(title, fontsize=10)
     return fig
 
 
@@ -155,6 +156,61 @@ def image_strips(
                 spine.set_color("tab:red" if flags[c] else "0.6")
                 spine.set_linewidth(2.0 if flags[c] else 0.5)
         row[0].set_ylabel(label, rotation=0, ha="right", va="center", fontsize=9)
+    fig.suptitle(title, fontsize=10)
+    return fig
+
+
+def ee_paths(
+    demos: Sequence[np.ndarray],
+    paths: dict[str, np.ndarray],
+    colors: dict[str, str] | None = None,
+    box: tuple[np.ndarray, np.ndarray] | None = None,
+    targets: np.ndarray | None = None,
+    title: str = "End-effector paths",
+) -> Figure:
+    """End-effector paths in 3-D (the paper's Fig. franka_traj): demonstrations in grey, then
+    each labelled path; an obstacle box and the targets.
+
+    Args:
+        demos: each (T, 3) a demonstrated path.
+        paths: label → (T, 3) path (e.g. before / after active learning, a baseline).
+        colors: label → colour (default: the cycle).
+        box: (centre (3,), half-sizes (3,)) of an obstacle, drawn as a wireframe.
+        targets: (K, 3) target positions.
+    """
+    fig = plt.figure(figsize=(6.0, 5.0), constrained_layout=True)
+    ax = fig.add_subplot(projection="3d")
+    for i, d in enumerate(demos):
+        ax.plot(d[:, 0], d[:, 1], d[:, 2], color="0.6", lw=0.8, label="demonstrations" if i == 0 else None)
+    for i, (label, p) in enumerate(paths.items()):
+        c = (colors or {}).get(label, f"C{i}")
+        ls = "--" if "naive" in label else "-"
+        ax.plot(p[:, 0], p[:, 1], p[:, 2], color=c, lw=2, ls=ls, label=label)
+    if box is not None:
+        c, h = np.asarray(box[0]), np.asarray(box[1])
+        corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * h + c
+        for a in range(8):
+            for b in range(a + 1, 8):
+                if np.sum(corners[a] != corners[b]) == 1:  # an edge
+                    ax.plot(*corners[[a, b]].T, color="tab:red", lw=1)
+    if targets is not None:
+        ax.scatter(targets[:, 0], targets[:, 1], targets[:, 2], color="tab:green", s=40, label="targets")
+    ax.set(xlabel="x (m)", ylabel="y (m)", zlabel="z (m)", title=title)
+    ax.legend(fontsize=7, loc="upper left")
+    return fig
+
+
+def image_grid(rows: dict[str, Sequence[np.ndarray]], title: str = "Frames") -> Figure:
+    """Rendered frames, one row per label: label → list of (H, W, 3) uint8 images."""
+    n_rows, n_cols = len(rows), max(len(v) for v in rows.values())
+    fig, axes = plt.subplots(n_rows, n_cols, figsize=(2.2 * n_cols, 1.8 * n_rows + 0.4),
+                             squeeze=False, constrained_layout=True)
+    for row, (label, images) in zip(axes, rows.items(), strict=True):
+        for c, ax in enumerate(row):
+            ax.axis("off")
+            if c < len(images):
+                ax.imshow(images[c])
+        row[0].set_title(label, fontsize=9, loc="left")
     fig.suptitle(title, fontsize=10)
     return fig
 

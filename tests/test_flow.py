@@ -120,8 +120,18 @@ def test_run_rejects_an_impossible_budget_before_any_run(tmp_path):
     assert not (tmp_path / "mlflow.db").exists()  # no store, no run left behind
 
 
-def test_run_names_a_flow_that_is_not_there_yet():
-    proc = subprocess.run([sys.executable, "-m", "geoal.cli", "run", "configs/pendulum.yaml"],
-                          capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 2 and "the 'pendulum' flow is not available yet" in proc.stderr
-
+@pytest.mark.parametrize(("override", "needle"), [
+    ("model.x_dim=3", "model.x_dim: the pendulum images have D = 256, got 3"),
+    ("model.z_dim=3", "model.z_dim: the pendulum flow draws a 2-D latent map"),
+    ("data.path=x.npz", "data.kind: the pendulum flow needs pendulum data, got 'npz'"),
+])
+def test_pendulum_run_rejects_a_model_that_does_not_fit_before_any_run(tmp_path, override, needle):
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    proc = subprocess.run(
+        [sys.executable, "-m", "geoal.cli", "run", "configs/pendulum-quick.yaml", "--set", override],
+        capture_output=True, text=True, timeout=120, env={**os.environ, "MLFLOW_TRACKING_URI": uri},
+    )
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    last = proc.stderr.strip().splitlines()[-1]
+    assert last.startswith("geoal: error: ") and needle in last
+    assert not (tmp_path / "mlflow.db").exists()
