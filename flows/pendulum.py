@@ -25,24 +25,14 @@ from prefect.cache_policies import NO_CACHE
 from prefect.task_runners import ThreadPoolTaskRunner
 
 from geoal import plots, settings
-from geoal.config import ConfigError, ExperimentConfig, PendulumDataConfig, config_from_dict
-from geoal.data.pendulum import PendulumImages, PendulumOracle, make_pendulum
+from geoal.config import ExperimentConfig, config_from_dict
+from geoal.data.pendulum import PendulumImages, PendulumOracle, check_pendulum, make_pendulum
 from geoal.demo import latent_grid
 from geoal.geometry import log_magnification_factor
 from geoal.stream import StreamRound, read_demos, run_stream
 from geoal.tracking import Tracker
 
 log = logging.getLogger("geoal.flows.pendulum")
-
-
-def check_pendulum(cfg: ExperimentConfig) -> None:
-    """What the pendulum flow rejects before anything starts. Raises `ConfigError`."""
-    if not isinstance(cfg.data, PendulumDataConfig):
-        raise ConfigError(f"data.kind: the pendulum flow needs pendulum data, got '{cfg.data.kind}'")
-    if cfg.model.x_dim != 256:
-        raise ConfigError(f"model.x_dim: the pendulum images have D = 256, got {cfg.model.x_dim}")
-    if cfg.model.z_dim != 2:
-        raise ConfigError(f"model.z_dim: the pendulum flow draws a 2-D latent map, got {cfg.model.z_dim}")
 
 
 def _setup(config: dict) -> ExperimentConfig:

@@ -58,7 +58,7 @@ def _run(args: argparse.Namespace) -> int:
 
         check_run(cfg, load_dataset(cfg))
     if cfg.flow == "pendulum":
-        from flows.pendulum import check_pendulum
+        from geoal.data.pendulum import check_pendulum
 
         check_pendulum(cfg)
     module, _, name = FLOWS[cfg.flow].partition(":")

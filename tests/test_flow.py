@@ -120,6 +120,12 @@ def test_run_rejects_an_impossible_budget_before_any_run(tmp_path):
     assert not (tmp_path / "mlflow.db").exists()  # no store, no run left behind
 
 
+def test_run_names_a_flow_that_is_not_there_yet():
+    proc = subprocess.run([sys.executable, "-m", "geoal.cli", "run", "configs/panda.yaml"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "the 'panda' flow is not available yet" in proc.stderr
+
+
 @pytest.mark.parametrize(("override", "needle"), [
     ("model.x_dim=3", "model.x_dim: the pendulum images have D = 256, got 3"),
     ("model.z_dim=3", "model.z_dim: the pendulum flow draws a 2-D latent map"),

@@ -26,6 +26,7 @@ from typing import Literal
 
 import numpy as np
 
+from geoal.config import ConfigError, ExperimentConfig, PendulumDataConfig
 from geoal.oracle import Demonstration, Oracle
 
 SIZE = 16
@@ -165,3 +166,13 @@ class PendulumOracle(Oracle):
         jumps = np.abs(angle_difference(angles[1:], angles[:-1]))
         steps = np.linalg.norm(np.diff(frames, axis=0), axis=1)
         return {"max_angle_jump": float(jumps.max()), "max_frame_distance": float(steps.max())}
+
+
+def check_pendulum(cfg: ExperimentConfig) -> None:
+    """What the pendulum flow rejects before anything starts. Raises `ConfigError`."""
+    if not isinstance(cfg.data, PendulumDataConfig):
+        raise ConfigError(f"data.kind: the pendulum flow needs pendulum data, got '{cfg.data.kind}'")
+    if cfg.model.x_dim != 256:
+        raise ConfigError(f"model.x_dim: the pendulum images have D = 256, got {cfg.model.x_dim}")
+    if cfg.model.z_dim != 2:
+        raise ConfigError(f"model.z_dim: the pendulum flow draws a 2-D latent map, got {cfg.model.z_dim}")
