@@ -1,7 +1,13 @@
-# The Franka Panda arm (paper Section robot_experiment, appendix table "franka").
+# The Franka Panda arm (paper Section robot_experiment, appendix table "franka"), simulated in
+# MuJoCo (geoal/data/panda.py): five reaching demonstrations per target at 1 kHz, a wall between
+# the two targets, the transition demonstrated on request.
+# The paper's table: 7 inputs (joint angles, scaled into [0.1, 0.9] by the joint limits so that
+# a softplus mean can represent them), encoder 2 tanh FC × 512, decoder 10 residual × 64 with a
+# softplus mean and RBF variance, lr 5e-4, K = 15, batch 150. Step counts are not in the paper.
 name: panda
 seed: 0
 flow: panda
+torch_threads: 2
 data:
   kind: panda
   demos_per_target: 5
@@ -19,3 +25,9 @@ train:
   lr: 5.0e-4
   batch_size: 150
   n_importance: 15
+  warmup_steps: 3000
+  rbf_steps: 1000
+stream:
+  rounds: 3
+  demo_frames: 2001     # the transition: 2 s at 1 kHz
+  frames: 200           # decoded configurations played back along the geodesic

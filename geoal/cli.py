@@ -44,15 +44,13 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
-FLOWS = {"pool": "flows.pool:pool_active_learning", "pendulum": "flows.pendulum:pendulum_stream"}
-"""Flows by the config's ``flow`` field (panda comes with its issue)."""
+FLOWS = {"pool": "flows.pool:pool_active_learning", "pendulum": "flows.pendulum:pendulum_stream",
+         "panda": "flows.panda:panda_stream"}
+"""Flows by the config's ``flow`` field."""
 
 
 def _run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config, args.set)
-    if cfg.flow not in FLOWS:
-        raise ConfigError(f"{args.config}: flow: the '{cfg.flow}' flow is not available yet; "
-                          f"available: {', '.join(FLOWS)}")
     if cfg.flow == "pool":  # bad data, strategies or budget fail here, before Prefect or MLflow start
         from geoal.pool import check_run
 
@@ -61,6 +59,10 @@ def _run(args: argparse.Namespace) -> int:
         from flows.pendulum import check_pendulum
 
         check_pendulum(cfg)
+    if cfg.flow == "panda":
+        from flows.panda import check_panda
+
+        check_panda(cfg)
     module, _, name = FLOWS[cfg.flow].partition(":")
     flow_fn = getattr(importlib.import_module(module), name)
     if not os.environ.get("PREFECT_API_URL"):

@@ -254,9 +254,9 @@ class StreamConfig(_Strict):
     anchors: Annotated[tuple[float, ...], Field(min_length=2, strict=False)] = (
         40.0, 120.0, 200.0, 280.0,
     )
-    """Anchor states A1, A2, … in the data's own units (pendulum: angles in degrees; paper:
-    40, 120, 200, 280). The start and end latents of a trajectory are the encoder means of the
-    anchors' clean observations."""
+    """Pendulum: the anchor angles A1, A2, … in degrees (paper: 40, 120, 200, 280); the start
+    and end latents of a trajectory are the encoder means of the anchors' clean images. (The
+    Panda's anchors are its two reaching end poses, from the demonstrations; this is unused.)"""
     cyclic: bool = True
     """Trajectories join consecutive anchors and the last to the first (A1→A2, …, An→A1)."""
     rounds: PositiveInt = 3

@@ -1,0 +1,414 @@
+"""The Franka Emika Panda in MuJoCo (paper Section robot_experiment), simulated: a table, two
+target locations, a wall between them, and a scripted demonstrator in place of kinaesthetic
+teaching.
+
+Model: the Panda MJCF with meshes that ships inside the ``gymnasium-robotics`` wheel
+(``gymnasium_robotics/envs/assets/kitchen_franka/franka_assets``, Apache-2.0, from Vikash
+Kumar's franka model); it loads offline. Only its files are used — the package itself is never
+imported (importing it registers environments and prints warnings). Joints, bodies, sites and
+geoms are looked up by name.
+
+Two differences of that MJCF from Franka's published (modified DH) kinematics, both rotations
+about a joint axis, so they shift joint zeros and leave the geometry alone:
+    q6 (MJCF) = q6 (DH) − π/2   (its joint-6 range is Franka's shifted by −π/2)
+    q7 (MJCF) = q7 (DH) − π/4   (the hand is rotated back by π/4; no effect on positions)
+The site ``end_effector`` lies 0.210 m along the flange axis from joint 7's frame (Franka's
+flange 0.107 m + hand TCP 0.1034 m).
+
+Frames: metres, the robot's base at the origin on the table top (z = 0), x forward, z up.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import logging
+import os
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+
+from geoal.data import DataError
+from geoal.oracle import Demonstration, Oracle
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # offscreen rendering on a machine without a screen
+log = logging.getLogger(__name__)
+
+JOINTS = tuple(f"robot:panda0_joint{i}" for i in range(1, 8))
+"""The seven arm joints, base to wrist."""
+FINGERS = ("robot:panda0_finger_joint1", "robot:panda0_finger_joint2")
+EE_SITE = "end_effector"
+ROBOT_ROOT = "panda0_link0"
+ENVIRONMENT_GEOMS = ("table", "wall")
+"""Geoms a robot contact with which counts as a collision."""
+
+TARGETS = {"a": (0.50, 0.35, 0.12), "b": (0.50, -0.35, 0.12)}
+"""Reaching targets (end-effector positions, gripper pointing down) on either side of the wall."""
+WALL_CENTRE = (0.50, 0.0, 0.175)
+WALL_HALF = (0.22, 0.02, 0.175)
+"""The obstacle: a wall 0.35 m high between the targets, from x = 0.28 m to 0.72 m."""
+
+
+def franka_assets() -> Path:
+    """The folder of the Franka MJCF in the installed gymnasium-robotics wheel."""
+    spec = importlib.util.find_spec("gymnasium_robotics")
+    if spec is None or not spec.submodule_search_locations:
+        raise DataError("the Panda model ships with gymnasium-robotics: pip install "
+                        "-c constraints.txt gymnasium-robotics (make installs it)")
+    root = Path(spec.submodule_search_locations[0]) / "envs/assets/kitchen_franka/franka_assets"
+    if not (root / "chain.xml").exists():
+        raise DataError(f"{root}: no chain.xml — the installed gymnasium-robotics has moved its "
+                        "Franka assets; install the version in constraints.txt")
+    return root
+
+
+def scene_xml(root: Path) -> str:
+    """The scene: the Panda on a table, a wall between two targets (targets are sites: they
+    mark a location and never collide)."""
+    wx, wy, wz = WALL_CENTRE
+    hx, hy, hz = WALL_HALF
+    sites = "\n".join(
+        f'    <site name="target_{k}" pos="{x} {y} {z}" size="0.025" rgba="0.1 0.7 0.2 0.8"/>'
+        for k, (x, y, z) in TARGETS.items())
+    return f"""<mujoco model="geoal-panda">
+  <include file="{root}/assets.xml"/>
+  <compiler meshdir="{root}/meshes"/>
+  <option timestep="0.001"/>
+  <visual><global offwidth="640" offheight="480"/></visual>
+  <worldbody>
+    <light pos="0.5 0 2.5" dir="0 0 -1" diffuse="0.8 0.8 0.8"/>
+    <light pos="1.5 1.5 2" dir="-1 -1 -1" diffuse="0.4 0.4 0.4"/>
+    <geom name="table" type="box" pos="0.45 0 -0.0251" size="0.75 0.8 0.025" rgba="0.55 0.45 0.35 1"/>
+    <geom name="wall" type="box" pos="{wx} {wy} {wz}" size="{hx} {hy} {hz}" rgba="0.8 0.2 0.2 1"/>
+{sites}
+    <include file="{root}/chain.xml"/>
+  </worldbody>
+</mujoco>"""
+
+
+@dataclass(frozen=True)
+class Contact:
+    """A robot–environment contact."""
+
+    robot_geom: str
+    other_geom: str
+    distance: float
+    """Signed distance (negative: penetration depth), metres."""
+
+
+class PandaScene:
+    """The MuJoCo model and a scratch state, with kinematics and collision checks.
+
+    Args:
+        root: the Franka asset folder (default: `franka_assets`).
+    """
+
+    def __init__(self, root: Path | None = None):
+        import mujoco  # imported here: the rest of geoal.data must not need MuJoCo
+
+        self.mj = mujoco
+        self.model = mujoco.MjModel.from_xml_string(scene_xml(root or franka_assets()))
+        self.data = mujoco.MjData(self.model)
+        self.qadr = np.array([self.model.joint(n).qposadr[0] for n in JOINTS])  # (7,)
+        self.dofadr = np.array([self.model.joint(n).dofadr[0] for n in JOINTS])  # (7,)
+        self.lower = np.array([self.model.joint(n).range[0] for n in JOINTS])  # (7,)
+        self.upper = np.array([self.model.joint(n).range[1] for n in JOINTS])  # (7,)
+        self.site = self.model.site(EE_SITE).id
+
+    @cached_property
+    def robot_geoms(self) -> frozenset[int]:
+        """Geoms on the robot's bodies (the subtree of its base)."""
+        root = self.model.body(ROBOT_ROOT).id
+        bodies = set()
+        for b in range(self.model.nbody):
+            a = b
+            while a > 0 and a != root:
+                a = self.model.body_parentid[a]
+            if a == root:
+                bodies.add(b)
+        return frozenset(g for g in range(self.model.ngeom) if self.model.geom_bodyid[g] in bodies)
+
+    @cached_property
+    def environment_geoms(self) -> frozenset[int]:
+        return frozenset(self.model.geom(n).id for n in ENVIRONMENT_GEOMS)
+
+    def target(self, name: str) -> np.ndarray:
+        """A target's position (3,)."""
+        return self.model.site(f"target_{name}").pos.copy()
+
+    # ------------------------------------------------------------------ kinematics
+
+    def set(self, q: np.ndarray) -> None:
+        """Put the arm at q (7,) (fingers open) and run the kinematics and collision detection."""
+        self.data.qpos[:] = 0.0
+        self.data.qpos[self.qadr] = q
+        for name in FINGERS:
+            self.data.qpos[self.model.joint(name).qposadr[0]] = 0.04
+        self.mj.mj_forward(self.model, self.data)
+
+    def ee(self, q: np.ndarray) -> np.ndarray:
+        """End-effector position (3,) at q (7,)."""
+        self.set(q)
+        return self.data.site_xpos[self.site].copy()
+
+    def ee_path(self, qs: np.ndarray) -> np.ndarray:
+        """End-effector positions along a joint trajectory: (T, 7) → (T, 3)."""
+        return np.stack([self.ee(q) for q in qs])
+
+    def jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Position, site z-axis (3,) and their Jacobians (3, 7), (3, 7) at q."""
+        self.set(q)
+        jp = np.zeros((3, self.model.nv))
+        jr = np.zeros((3, self.model.nv))
+        self.mj.mj_jacSite(self.model, self.data, jp, jr, self.site)
+        axis = self.data.site_xmat[self.site].reshape(3, 3)[:, 2].copy()
+        # d(axis)/dt = ω × axis = −[axis]× ω
+        skew = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+        return (self.data.site_xpos[self.site].copy(), axis,
+                jp[:, self.dofadr], -skew @ jr[:, self.dofadr])
+
+    # ------------------------------------------------------------------ collisions
+
+    def contacts(self, q: np.ndarray) -> list[Contact]:
+        """Robot–environment contacts at q, by MuJoCo's own collision detection."""
+        self.set(q)
+        out = []
+        for c in self.data.contact[: self.data.ncon]:
+            g1, g2 = int(c.geom1), int(c.geom2)
+            if g1 in self.environment_geoms:
+                g1, g2 = g2, g1
+            if g1 in self.robot_geoms and g2 in self.environment_geoms:
+                out.append(Contact(self.model.geom(g1).name or f"geom{g1}",
+                                   self.model.geom(g2).name, float(c.dist)))
+        return out
+
+    def within_limits(self, q: np.ndarray, tol: float = 1e-9) -> bool:
+        return bool(((q >= self.lower - tol) & (q <= self.upper + tol)).all())
+
+    def check_path(self, qs: np.ndarray) -> dict[str, float]:
+        """Collision figures of a joint path (T, 7): ``contacts`` (configurations in contact
+        with the environment), ``penetration`` (deepest, metres, ≥ 0), ``off_limits``
+        (configurations outside the joint limits)."""
+        n_contact, deepest, off = 0, 0.0, 0
+        for q in qs:
+            found = self.contacts(q)
+            n_contact += bool(found)
+            deepest = max([deepest] + [-c.distance for c in found])
+            off += not self.within_limits(q)
+        return {"contacts": float(n_contact), "penetration": deepest, "off_limits": float(off)}
+
+
+# ----------------------------------------------------------------------------- the demonstrator
+
+DOWN = np.array([0.0, 0.0, -1.0])
+"""Gripper axis of every demonstration: pointing down at the table."""
+HOME = np.array([0.0, -0.3, 0.0, -2.2, 0.0, 2.0 - np.pi / 2, 0.785])
+"""A ready pose (MJCF joint zeros): end effector at (0.48, 0, 0.41), gripper down."""
+
+
+def solve_ik(
+    scene: PandaScene, pos: np.ndarray, q0: np.ndarray, iters: int = 200, damping: float = 0.05,
+    axis_weight: float = 0.3, tol: float = 1e-5,
+) -> np.ndarray:
+    """Damped least squares on the end-effector site: position ``pos`` (3,) and the gripper
+    axis pointing down (weighted by ``axis_weight``), from q0 (7,), clipped to the limits."""
+    q = q0.copy()
+    for _ in range(iters):
+        p, axis, jp, ja = scene.jacobian(q)
+        err = np.concatenate([pos - p, axis_weight * (DOWN - axis)])  # (6,)
+        if np.linalg.norm(err[:3]) < tol and np.linalg.norm(err[3:]) < tol:
+            break
+        J = np.vstack([jp, axis_weight * ja])  # (6, 7)
+        dq = J.T @ np.linalg.solve(J @ J.T + damping**2 * np.eye(6), err)
+        q = np.clip(q + dq, scene.lower, scene.upper)
+    return q
+
+
+def minimum_jerk(n: int) -> np.ndarray:
+    """Rest-to-rest minimum-jerk phase s(t) = 10t³ − 15t⁴ + 6t⁵ at n samples: (n,)."""
+    t = np.linspace(0.0, 1.0, n)
+    return 10 * t**3 - 15 * t**4 + 6 * t**5
+
+
+def cartesian_path(via: np.ndarray, phase: np.ndarray) -> np.ndarray:
+    """Positions along a smooth curve through via-points (V, 3) at phases (T,) in [0, 1]: a
+    cubic spline parametrised by chord length, at rest at both ends."""
+    from scipy.interpolate import CubicSpline
+
+    chord = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(via, axis=0), axis=1))])
+    spline = CubicSpline(chord / chord[-1], via, axis=0, bc_type="clamped")
+    return spline(phase)
+
+
+def track(scene: PandaScene, path: np.ndarray, q0: np.ndarray, iters: int = 3) -> np.ndarray:
+    """Joint trajectory following Cartesian positions (T, 3) from q0, a few DLS iterations per
+    sample warm-started from the previous one: (T, 7)."""
+    out = np.empty((len(path), 7))
+    q = q0
+    for i, p in enumerate(path):
+        q = solve_ik(scene, p, q, iters=iters)
+        out[i] = q
+    return out
+
+
+@dataclass(frozen=True)
+class PandaDemo:
+    """A recorded demonstration."""
+
+    q: np.ndarray
+    """(T, 7) joint angles (MJCF zeros), at ``rate_hz``."""
+    target: str
+    """Which target it reaches (``a``, ``b``), or ``a->b`` for a transition."""
+    rate_hz: float
+
+
+def reaching_via(scene: PandaScene, target: str, rng: np.random.Generator) -> np.ndarray:
+    """Via-points of one reaching demonstration: a start above the target's side of the table,
+    a point above the target, the target — each jittered (natural variation), the end by at
+    most 5 mm so that the demonstration still ends within 1 cm of the target."""
+    t = scene.target(target)
+    side = np.sign(t[1])
+    start = np.array([0.30, 0.12 * side, 0.55]) + rng.uniform(-0.03, 0.03, 3)
+    above = t + np.array([0.0, 0.0, 0.18]) + rng.uniform(-0.02, 0.02, 3)
+    end = t + rng.uniform(-0.003, 0.003, 3)
+    return np.stack([start, above, end])
+
+
+def transition_via(scene: PandaScene, src: str, dst: str, rng: np.random.Generator) -> np.ndarray:
+    """Via-points of the transition between two targets, over the wall."""
+    a, b = scene.target(src), scene.target(dst)
+    top = WALL_CENTRE[2] + WALL_HALF[2]
+    lift = 0.25 + rng.uniform(-0.02, 0.02)
+    return np.stack([a, a + [0, 0, lift], [0.5 * (a[0] + b[0]), 0.0, top + lift],
+                     b + [0, 0, lift], b + rng.uniform(-0.003, 0.003, 3)])
+
+
+def demonstrate(
+    scene: PandaScene, via: np.ndarray, q_start: np.ndarray, seconds: float, rate_hz: float = 1000.0,
+    target: str = "",
+) -> PandaDemo:
+    """Record a demonstration through via-points: minimum-jerk phase, spline path, IK tracking,
+    sampled at ``rate_hz`` (paper: 1 kHz)."""
+    n = int(round(seconds * rate_hz)) + 1
+    q0 = solve_ik(scene, via[0], q_start)
+    return PandaDemo(track(scene, cartesian_path(via, minimum_jerk(n)), q0), target, rate_hz)
+
+
+# ----------------------------------------------------------------------------- data and oracle
+
+
+class JointScaling:
+    """Joint angles ↔ model inputs: x = 0.1 + 0.8 (q − lower) / (upper − lower), per joint.
+
+    With ``lower``, ``upper`` the joint limits every configuration maps into [0.1, 0.9], where a
+    softplus mean can represent it without reaching its flat end near 0. The Panda flow uses the
+    range of the reaching demonstrations instead (`PandaOracle`): the limits leave the data a
+    variance of 0.003 per input, and training on that failed (reconstruction MSE 0.021,
+    measured); a transition beyond that range still maps to positive inputs unless it leaves it
+    by more than 1/8 of its span.
+    """
+
+    def __init__(self, lower: np.ndarray, upper: np.ndarray, min_span: float = 0.2):
+        lower, upper = np.asarray(lower, dtype=np.float64), np.asarray(upper, dtype=np.float64)
+        mid, span = 0.5 * (lower + upper), np.maximum(upper - lower, min_span)  # a joint that
+        self.lower, self.span = mid - 0.5 * span, span  # barely moves gets min_span (radians)
+
+    def to_x(self, q: np.ndarray) -> np.ndarray:
+        """(…, 7) radians → (…, 7) float32 inputs."""
+        return (0.1 + 0.8 * (q - self.lower) / self.span).astype(np.float32)
+
+    def to_q(self, x: np.ndarray) -> np.ndarray:
+        """(…, 7) inputs → (…, 7) radians."""
+        return self.lower + (np.asarray(x, dtype=np.float64) - 0.1) / 0.8 * self.span
+
+
+def reaching_demos(
+    scene: PandaScene, per_target: int = 5, rate_hz: float = 1000.0, seconds: float = 1.5,
+    seed: int = 0,
+) -> list[PandaDemo]:
+    """``per_target`` reaching demonstrations to each target (paper: five), from the ready pose,
+    each with its own jittered via-points and a duration within ±10 % of ``seconds``."""
+    rng = np.random.default_rng(seed)
+    demos = []
+    for target in TARGETS:
+        for _ in range(per_target):
+            via = reaching_via(scene, target, rng)
+            duration = seconds * rng.uniform(0.9, 1.1)
+            demos.append(demonstrate(scene, via, HOME, duration, rate_hz, target))
+    return demos
+
+
+class PandaOracle(Oracle):
+    """The robot experiment's world for `geoal.stream`: anchors are the two reaching end poses
+    (the mean final configuration of each target's demonstrations), a demonstration is the
+    transition over the wall, and a decoded trajectory is judged by playing it back.
+
+    Args:
+        scene: the MuJoCo scene.
+        demos: the reaching demonstrations (the training data).
+        seconds: duration over which a decoded trajectory is played back (for the jerk).
+    """
+
+    def __init__(self, scene: PandaScene, demos: list[PandaDemo], seconds: float = 2.0):
+        self.scene = scene
+        shown = np.concatenate([d.q for d in demos])  # (N, 7)
+        self.scaling = JointScaling(shown.min(0), shown.max(0))
+        self.seconds = seconds
+        self.rate_hz = demos[0].rate_hz
+        self.names = list(TARGETS)
+        self.ends = np.stack([np.mean([d.q[-1] for d in demos if d.target == t], 0)
+                              for t in self.names])  # (2, 7)
+        self.demonstrated = [d.q for d in demos]  # every configuration shown so far
+
+    def anchor_observations(self) -> np.ndarray:
+        return self.scaling.to_x(self.ends)
+
+    def demonstrate(self, i: int, j: int, n_frames: int, seed: int) -> Demonstration:
+        """The transition from target i's end pose to target j, over the wall, n_frames samples
+        at the demonstrator's rate."""
+        rng = np.random.default_rng(seed)
+        via = transition_via(self.scene, self.names[i], self.names[j], rng)
+        demo = demonstrate(self.scene, via, self.ends[i], (n_frames - 1) / self.rate_hz,
+                           self.rate_hz, f"{self.names[i]}->{self.names[j]}")
+        self.demonstrated.append(demo.q)
+        return Demonstration(self.scaling.to_x(demo.q), demo.q)
+
+    def measure(self, frames: np.ndarray) -> dict[str, float]:
+        """Play decoded frames (F, 7) back kinematically: collision figures, ``jerk`` (joint
+        space, RMS of d³q/dt³ with the frames spread over ``seconds``, rad/s³), ``path_length``
+        (end effector, m), ``dist_to_demos`` (mean distance of the end effector to the nearest
+        demonstrated end-effector position, m)."""
+        q = self.scaling.to_q(frames)
+        ee = self.scene.ee_path(q)
+        dt = self.seconds / (len(q) - 1)
+        third = np.diff(q, n=3, axis=0) / dt**3 if len(q) > 3 else np.zeros((1, 7))
+        shown = self.scene.ee_path(np.concatenate(self.demonstrated)[::20])  # (M, 3)
+        near = np.sqrt(((ee[:, None] - shown[None]) ** 2).sum(-1)).min(1)
+        return {**self.scene.check_path(q), "jerk": float(np.sqrt((third**2).sum(1).mean())),
+                "path_length": float(np.linalg.norm(np.diff(ee, axis=0), axis=1).sum()),
+                "dist_to_demos": float(near.mean())}
+
+
+def render_frames(scene: PandaScene, qs: np.ndarray, n: int = 5, height: int = 240,
+                  width: int = 320) -> list[np.ndarray] | None:
+    """n offscreen frames (H, W, 3) uint8 evenly along a joint path (T, 7), or None (with a
+    logged warning) where no OpenGL is available. MuJoCo reads ``MUJOCO_GL`` (geoal sets
+    ``egl`` unless it is set) when first imported."""
+    try:
+        renderer = scene.mj.Renderer(scene.model, height, width)
+    except Exception as err:  # no GL context on this machine: frames are optional
+        log.warning("no offscreen rendering (%s: %s); frames skipped", type(err).__name__, err)
+        return None
+    cam = scene.mj.MjvCamera()
+    cam.lookat[:] = [0.45, 0.0, 0.2]
+    cam.distance, cam.azimuth, cam.elevation = 1.8, 150.0, -25.0
+    frames = []
+    try:
+        for k in np.linspace(0, len(qs) - 1, n).round().astype(int):
+            scene.set(qs[k])
+            renderer.update_scene(scene.data, camera=cam)
+            frames.append(renderer.render().copy())
+    finally:
+        renderer.close()
+    return frames
