@@ -25,6 +25,8 @@ train:
   lr: 5.0e-4
   batch_size: 150
   n_importance: 15
+  warmup_std: 0.05       # fixed warm-up σ (inputs' std ≈ 0.25); learned, training failed
+  rbf_phase: variance    # RBF weights only in phase 2 (as the pendulum); joint, it failed too
   warmup_steps: 3000
   rbf_steps: 1000
 stream:

@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from geoal.config import ConfigError, ExperimentConfig, PandaDataConfig
 from geoal.data import DataError
 from geoal.oracle import Demonstration, Oracle
 
@@ -412,3 +413,13 @@ def render_frames(scene: PandaScene, qs: np.ndarray, n: int = 5, height: int = 2
     finally:
         renderer.close()
     return frames
+
+
+def check_panda(cfg: ExperimentConfig) -> None:
+    """What the Panda flow rejects before anything starts. Raises `ConfigError`."""
+    if not isinstance(cfg.data, PandaDataConfig):
+        raise ConfigError(f"data.kind: the panda flow needs panda data, got '{cfg.data.kind}'")
+    if cfg.model.x_dim != 7:
+        raise ConfigError(f"model.x_dim: the Panda has 7 joints, got {cfg.model.x_dim}")
+    if cfg.model.z_dim != 2:
+        raise ConfigError(f"model.z_dim: the panda flow draws a 2-D latent map, got {cfg.model.z_dim}")
