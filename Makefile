@@ -5,7 +5,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: venv demo pendulum test test-slow lint bench ui clean
+.PHONY: venv demo pendulum panda test test-slow lint bench ui clean
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -20,6 +20,9 @@ demo: $(STAMP)
 
 pendulum: $(STAMP)
 	$(PY) -m geoal.cli run configs/pendulum-quick.yaml
+
+panda: $(STAMP)
+	$(PY) -m geoal.cli run configs/panda-quick.yaml
 
 test: $(STAMP)
 	$(PY) -m pytest

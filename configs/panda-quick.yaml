@@ -21,8 +21,11 @@ train:
   lr: 5.0e-4
   batch_size: 150
   n_importance: 15
-  warmup_std: 0.05       # fixed warm-up σ (inputs' std ≈ 0.25); learned, training failed
-  rbf_phase: variance    # RBF weights only in phase 2 (as the pendulum); joint, it failed too
+  # the pendulum's recipe: with the paper's (a learned warm-up σ, the joint RBF phase) training
+  # failed, reconstruction MSE 0.088 vs data variance 0.065; with both of these it is 0.00097
+  # (1000 + 100 steps, K = 5; each change alone not measured)
+  warmup_std: 0.05
+  rbf_phase: variance
   warmup_steps: 1000
   rbf_steps: 500
 stream:

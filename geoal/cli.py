@@ -76,7 +76,8 @@ def _run(args: argparse.Namespace) -> int:
     else:  # a stream flow: one row per (round, trajectory)
         table = pd.DataFrame(result["trajectories"])
         cols = [c for c in ("round", "pair", "max_mf_over_tau", "exceeds", "max_angle_jump",
-                            "max_frame_distance") if c in table]
+                            "max_frame_distance", "contacts", "penetration", "jerk", "path_length",
+                            "dist_to_demos") if c in table]
     print(report.markdown(table[cols]))
     print(f"\nparent run {result['parent_run_id']} (experiment '{cfg.name}', "
           f"store {settings.mlflow_tracking_uri()})")
