@@ -19,14 +19,14 @@ import logging
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 import torch
 from prefect import flow, task
 from prefect.cache_policies import NO_CACHE
 from prefect.task_runners import ThreadPoolTaskRunner
 
-from geoal import plots, settings
-from geoal.config import ExperimentConfig, config_from_dict
+from flows.common import setup, stream_parent_run
+from geoal import plots
+from geoal.config import ExperimentConfig
 from geoal.data.panda import (
     WALL_CENTRE,
     WALL_HALF,
@@ -42,13 +42,6 @@ from geoal.stream import StreamRound, run_stream
 from geoal.tracking import Tracker
 
 log = logging.getLogger("geoal.flows.panda")
-
-
-def _setup(config: dict) -> ExperimentConfig:
-    cfg = config_from_dict(config)
-    if cfg.torch_threads:
-        torch.set_num_threads(cfg.torch_threads)
-    return cfg
 
 
 def latent_figure(cfg: ExperimentConfig, record: StreamRound):
@@ -67,7 +60,7 @@ def latent_figure(cfg: ExperimentConfig, record: StreamRound):
 @task(cache_policy=NO_CACHE, task_run_name="stream-seed{seed}")
 def stream(config: dict, seed: int, folder: str, uri: str, run_id: str) -> str:
     """Demonstrations → the stream loop, each round logged as it finishes → the figures."""
-    cfg = _setup(config)
+    cfg = setup(config)
     scene = PandaScene()
     demos = reaching_demos(scene, cfg.data.demos_per_target, cfg.data.rate_hz, seed=cfg.data.seed)
     oracle = PandaOracle(scene, demos)
@@ -126,19 +119,4 @@ def panda_stream(config: dict, uri: str | None = None, outputs: str | None = Non
     Returns:
         parent_run_id, experiment_id, out, and the rounds' and trajectories' records.
     """
-    cfg = _setup(config)
-    check_panda(cfg)
-    tracker = Tracker(cfg.name, uri)
-    parent = tracker.start_parent(f"{cfg.name}-{cfg.digest()}", config,
-                                  tags={"config_digest": cfg.digest(), "flow": "panda"})
-    out = Path(outputs or settings.OUTPUTS_DIR) / cfg.name / parent
-    log.info("parent run %s: up to %d retrainings → %s", parent, cfg.stream.rounds, out)
-    ok = False
-    try:
-        folder = Path(stream.submit(config, cfg.seed, str(out), tracker.uri, parent).result())
-        ok = True
-    finally:
-        tracker.end(parent, ok)
-    return {"parent_run_id": parent, "experiment_id": tracker.experiment_id, "out": str(out),
-            "rounds": pd.read_csv(folder / "rounds.csv").to_dict(orient="records"),
-            "trajectories": pd.read_csv(folder / "trajectories.csv").to_dict(orient="records")}
+    return stream_parent_run(setup(config), config, "panda", stream, uri, outputs, check_panda)

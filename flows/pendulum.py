@@ -18,14 +18,14 @@ import logging
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 import torch
 from prefect import flow, task
 from prefect.cache_policies import NO_CACHE
 from prefect.task_runners import ThreadPoolTaskRunner
 
-from geoal import plots, settings
-from geoal.config import ExperimentConfig, config_from_dict
+from flows.common import setup, stream_parent_run
+from geoal import plots
+from geoal.config import ExperimentConfig
 from geoal.data.pendulum import PendulumImages, PendulumOracle, check_pendulum, make_pendulum
 from geoal.demo import latent_grid
 from geoal.geometry import log_magnification_factor
@@ -33,13 +33,6 @@ from geoal.stream import StreamRound, read_demos, run_stream
 from geoal.tracking import Tracker
 
 log = logging.getLogger("geoal.flows.pendulum")
-
-
-def _setup(config: dict) -> ExperimentConfig:
-    cfg = config_from_dict(config)
-    if cfg.torch_threads:
-        torch.set_num_threads(cfg.torch_threads)
-    return cfg
 
 
 def _images(cfg: ExperimentConfig) -> PendulumImages:
@@ -85,7 +78,7 @@ def round_figures(cfg: ExperimentConfig, record: StreamRound, angles: np.ndarray
 @task(cache_policy=NO_CACHE, task_run_name="stream-seed{seed}")
 def stream(config: dict, seed: int, folder: str, uri: str, run_id: str) -> str:
     """The stream loop, each round logged to the parent run as it finishes."""
-    cfg = _setup(config)
+    cfg = setup(config)
     data = _images(cfg)
     out = Path(folder)
     tracker = Tracker(cfg.name, uri)
@@ -122,20 +115,4 @@ def pendulum_stream(config: dict, uri: str | None = None, outputs: str | None = 
     Returns:
         parent_run_id, experiment_id, out (the output folder), and the per-round table's records.
     """
-    cfg = _setup(config)
-    check_pendulum(cfg)
-    tracker = Tracker(cfg.name, uri)
-    parent = tracker.start_parent(f"{cfg.name}-{cfg.digest()}", config,
-                                  tags={"config_digest": cfg.digest(), "flow": "pendulum"})
-    out = Path(outputs or settings.OUTPUTS_DIR) / cfg.name / parent
-    log.info("parent run %s: up to %d retrainings → %s", parent, cfg.stream.rounds, out)
-    ok = False
-    try:
-        folder = Path(stream.submit(config, cfg.seed, str(out), tracker.uri, parent).result())
-        rounds = pd.read_csv(folder / "rounds.csv")
-        ok = True
-    finally:
-        tracker.end(parent, ok)
-    return {"parent_run_id": parent, "experiment_id": tracker.experiment_id, "out": str(out),
-            "rounds": rounds.to_dict(orient="records"),
-            "trajectories": pd.read_csv(folder / "trajectories.csv").to_dict(orient="records")}
+    return stream_parent_run(setup(config), config, "pendulum", stream, uri, outputs, check_pendulum)

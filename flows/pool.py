@@ -26,9 +26,10 @@ from prefect import flow, task
 from prefect.cache_policies import NO_CACHE
 from prefect.task_runners import ThreadPoolTaskRunner
 
+from flows.common import setup
 from geoal import plots, report, settings
 from geoal.acquisition import get_strategy
-from geoal.config import ExperimentConfig, config_from_dict
+from geoal.config import ExperimentConfig
 from geoal.data import load_dataset
 from geoal.demo import latent_grid
 from geoal.geometry import log_magnification_factor
@@ -45,17 +46,10 @@ from geoal.tracking import Tracker
 log = logging.getLogger("geoal.flows.pool")
 
 
-def _setup(config: dict) -> ExperimentConfig:
-    cfg = config_from_dict(config)
-    if cfg.torch_threads:
-        torch.set_num_threads(cfg.torch_threads)
-    return cfg
-
-
 @task(cache_policy=NO_CACHE, task_run_name="round0-seed{seed}")
 def round_zero(config: dict, seed: int, folder: str) -> str:
     """Train, calibrate and evaluate a seed's round-0 model; persist it for its lanes."""
-    cfg = _setup(config)
+    cfg = setup(config)
     t0 = time.perf_counter()
     fit = fit_round(cfg, load_dataset(cfg), [], seed)
     fit.metrics["round_seconds"] = time.perf_counter() - t0
@@ -70,7 +64,7 @@ def round_zero(config: dict, seed: int, folder: str) -> str:
 def lane(config: dict, strategy: str, seed: int, round0: str, folder: str,
          uri: str, run_id: str) -> str:
     """Rounds 0..R of one (strategy, seed) lane, each round logged to the lane's child run."""
-    cfg = _setup(config)
+    cfg = setup(config)
     tracker = Tracker(cfg.name, uri)
     ok = False
     try:
@@ -97,7 +91,7 @@ def pool_active_learning(config: dict, uri: str | None = None, outputs: str | No
     Returns:
         parent_run_id, experiment_id, out (the output folder), and the comparison table's records.
     """
-    cfg = _setup(config)
+    cfg = setup(config)
     acq = cfg.acquisition
     dataset = load_dataset(cfg)  # bad data or config fail here, before any run exists
     check_run(cfg, dataset)
