@@ -15,7 +15,6 @@ of the executed motion before and after; skipped with a warning where no OpenGL 
 
 from __future__ import annotations
 
-import logging
 from pathlib import Path
 
 import numpy as np
@@ -40,8 +39,6 @@ from geoal.demo import latent_grid
 from geoal.geometry import log_magnification_factor
 from geoal.stream import StreamRound, run_stream
 from geoal.tracking import Tracker
-
-log = logging.getLogger("geoal.flows.panda")
 
 
 def latent_figure(cfg: ExperimentConfig, record: StreamRound):

@@ -14,7 +14,6 @@ Files: ``outputs/<name>/<parent run id>/`` (see `geoal.stream` for the round fil
 
 from __future__ import annotations
 
-import logging
 from pathlib import Path
 
 import numpy as np
@@ -31,8 +30,6 @@ from geoal.demo import latent_grid
 from geoal.geometry import log_magnification_factor
 from geoal.stream import StreamRound, read_demos, run_stream
 from geoal.tracking import Tracker
-
-log = logging.getLogger("geoal.flows.pendulum")
 
 
 def _images(cfg: ExperimentConfig) -> PendulumImages:

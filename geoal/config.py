@@ -410,3 +410,15 @@ def load_config(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -
             continue
         _set_path(tree, key, value)
     return config_from_dict(tree, source=str(path))
+
+
+def check_stream_model(cfg: ExperimentConfig, kind: str, x_dim: int, x_reason: str) -> None:
+    """What a stream flow (``cfg.flow``) rejects before anything starts: data of another kind,
+    a model whose input dimension is not ``x_dim`` (``x_reason`` says why), a latent space that
+    is not 2-D (the flows draw latent maps). Raises `ConfigError`."""
+    if cfg.data.kind != kind:
+        raise ConfigError(f"data.kind: the {cfg.flow} flow needs {kind} data, got '{cfg.data.kind}'")
+    if cfg.model.x_dim != x_dim:
+        raise ConfigError(f"model.x_dim: {x_reason}, got {cfg.model.x_dim}")
+    if cfg.model.z_dim != 2:
+        raise ConfigError(f"model.z_dim: the {cfg.flow} flow draws a 2-D latent map, got {cfg.model.z_dim}")

@@ -37,7 +37,7 @@ import torch
 from geoal.config import ExperimentConfig, StreamConfig
 from geoal.fit import Fit, fit
 from geoal.geometry import Geodesic, GeodesicOptions, geodesic, resample
-from geoal.model import IWAE, save_model
+from geoal.model import save_model
 from geoal.oracle import Oracle
 from geoal.seeding import derive_seed
 
@@ -94,10 +94,10 @@ class Trajectory:
                 "geodesic_seconds": g.seconds, **self.metrics}
 
 
-def trajectories(
-    model: IWAE, fit_: Fit, oracle: Oracle, cfg: StreamConfig
-) -> list[Trajectory]:
-    """Geodesics between the anchors' latents, MF along them and their decoded frames."""
+def trajectories(fit_: Fit, oracle: Oracle, cfg: StreamConfig) -> list[Trajectory]:
+    """Geodesics between the anchors' latents under ``fit_``'s model, MF along them (paper eq.
+    acqfct on the curve) and their decoded frames."""
+    model = fit_.model
     anchors = model.encoder_means(torch.as_tensor(oracle.anchor_observations()))  # (A, d)
     opts = GeodesicOptions(graph=cfg.geodesic_graph, edge_subdivisions=cfg.geodesic_subdivisions)
     step = -(-len(fit_.latents) // cfg.geodesic_graph_latents)  # ceil: at most that many
@@ -199,7 +199,7 @@ def run_stream(
         x = np.concatenate([x0, *obs]) if obs else x0
         # every round trains from the same seed: rounds differ only by their data
         fitted = fit(cfg, torch.as_tensor(x, dtype=torch.float32), seed)
-        trajs = trajectories(fitted.model, fitted, oracle, scfg)
+        trajs = trajectories(fitted, oracle, scfg)
         exceeding = [k for k, t in enumerate(trajs) if t.exceeds]
         requested = exceeding if r < scfg.rounds else []
         for k in requested:

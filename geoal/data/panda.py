@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from geoal.config import ConfigError, ExperimentConfig, PandaDataConfig
+from geoal.config import ExperimentConfig, check_stream_model
 from geoal.data import DataError
 from geoal.oracle import Demonstration, Oracle
 
@@ -361,6 +361,7 @@ class PandaOracle(Oracle):
         self.ends = np.stack([np.mean([d.q[-1] for d in demos if d.target == t], 0)
                               for t in self.names])  # (2, 7)
         self.demonstrated = [d.q for d in demos]  # every configuration shown so far
+        self._shown_ee: tuple[int, np.ndarray] | None = None  # (len(demonstrated), EE points)
 
     def anchor_observations(self) -> np.ndarray:
         return self.scaling.to_x(self.ends)
@@ -375,6 +376,14 @@ class PandaOracle(Oracle):
         self.demonstrated.append(demo.q)
         return Demonstration(self.scaling.to_x(demo.q), demo.q)
 
+    def _shown_points(self) -> np.ndarray:
+        """End-effector positions of every 20th configuration shown so far, recomputed only
+        when a demonstration was added: (M, 3)."""
+        if self._shown_ee is None or self._shown_ee[0] != len(self.demonstrated):
+            points = self.scene.ee_path(np.concatenate(self.demonstrated)[::20])
+            self._shown_ee = (len(self.demonstrated), points)
+        return self._shown_ee[1]
+
     def measure(self, frames: np.ndarray) -> dict[str, float]:
         """Play decoded frames (F, 7) back kinematically: collision figures, ``jerk`` (joint
         space, RMS of d³q/dt³ with the frames spread over ``seconds``, rad/s³), ``path_length``
@@ -384,7 +393,7 @@ class PandaOracle(Oracle):
         ee = self.scene.ee_path(q)
         dt = self.seconds / (len(q) - 1)
         third = np.diff(q, n=3, axis=0) / dt**3 if len(q) > 3 else np.zeros((1, 7))
-        shown = self.scene.ee_path(np.concatenate(self.demonstrated)[::20])  # (M, 3)
+        shown = self._shown_points()  # (M, 3)
         near = np.sqrt(((ee[:, None] - shown[None]) ** 2).sum(-1)).min(1)
         return {**self.scene.check_path(q), "jerk": float(np.sqrt((third**2).sum(1).mean())),
                 "path_length": float(np.linalg.norm(np.diff(ee, axis=0), axis=1).sum()),
@@ -417,9 +426,4 @@ def render_frames(scene: PandaScene, qs: np.ndarray, n: int = 5, height: int = 2
 
 def check_panda(cfg: ExperimentConfig) -> None:
     """What the Panda flow rejects before anything starts. Raises `ConfigError`."""
-    if not isinstance(cfg.data, PandaDataConfig):
-        raise ConfigError(f"data.kind: the panda flow needs panda data, got '{cfg.data.kind}'")
-    if cfg.model.x_dim != 7:
-        raise ConfigError(f"model.x_dim: the Panda has 7 joints, got {cfg.model.x_dim}")
-    if cfg.model.z_dim != 2:
-        raise ConfigError(f"model.z_dim: the panda flow draws a 2-D latent map, got {cfg.model.z_dim}")
+    check_stream_model(cfg, "panda", len(JOINTS), f"the Panda has {len(JOINTS)} joints")

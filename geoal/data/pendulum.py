@@ -26,7 +26,7 @@ from typing import Literal
 
 import numpy as np
 
-from geoal.config import ConfigError, ExperimentConfig, PendulumDataConfig
+from geoal.config import ExperimentConfig, check_stream_model
 from geoal.oracle import Demonstration, Oracle
 
 SIZE = 16
@@ -170,9 +170,4 @@ class PendulumOracle(Oracle):
 
 def check_pendulum(cfg: ExperimentConfig) -> None:
     """What the pendulum flow rejects before anything starts. Raises `ConfigError`."""
-    if not isinstance(cfg.data, PendulumDataConfig):
-        raise ConfigError(f"data.kind: the pendulum flow needs pendulum data, got '{cfg.data.kind}'")
-    if cfg.model.x_dim != 256:
-        raise ConfigError(f"model.x_dim: the pendulum images have D = 256, got {cfg.model.x_dim}")
-    if cfg.model.z_dim != 2:
-        raise ConfigError(f"model.z_dim: the pendulum flow draws a 2-D latent map, got {cfg.model.z_dim}")
+    check_stream_model(cfg, "pendulum", SIZE * SIZE, f"the pendulum images have D = {SIZE * SIZE}")
