@@ -18,12 +18,13 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import torch
 from prefect import flow, task
 from prefect.cache_policies import NO_CACHE
 from prefect.task_runners import ThreadPoolTaskRunner
 
-from flows.common import setup, stream_parent_run
+from flows.common import backfill, setup, stream_parent_run
 from geoal import plots
 from geoal.config import ExperimentConfig
 from geoal.data.panda import (
@@ -37,7 +38,7 @@ from geoal.data.panda import (
 )
 from geoal.demo import latent_grid
 from geoal.geometry import log_magnification_factor
-from geoal.stream import StreamRound, run_stream
+from geoal.stream import StreamRound, pair_name, run_stream
 from geoal.tracking import Tracker
 
 
@@ -64,7 +65,7 @@ def stream(config: dict, seed: int, folder: str, uri: str, run_id: str) -> str:
     x0 = np.concatenate([oracle.scaling.to_x(d.q) for d in demos])
     out = Path(folder)
     tracker = Tracker(cfg.name, uri)
-    paths: dict[int, np.ndarray] = {}
+    logged = tracker.steps(run_id, "n_demonstrations")
 
     def on_round(record: StreamRound) -> None:
         t = record.trajectories[0]
@@ -72,13 +73,18 @@ def stream(config: dict, seed: int, folder: str, uri: str, run_id: str) -> str:
         tracker.log_metrics(run_id, record.metrics() | {"max_mf_over_tau": t.max_mf_over_tau}
                             | t.metrics | {f"naive_{k}": v for k, v in naive.items()},
                             step=record.round)
-        paths[record.round] = oracle.scaling.to_q(t.frames)
+        logged.add(record.round)
         fig = latent_figure(cfg, record)
         fig.savefig(out / f"round-{record.round}" / "latent_mf.png", dpi=120)
         tracker.log_file(run_id, out / f"round-{record.round}" / "latent_mf.png", f"round-{record.round}")
         plots.plt.close(fig)
 
     run_stream(cfg, x0, oracle, out, seed=seed, on_round=on_round)
+    rounds = pd.read_csv(out / "rounds.csv")
+    backfill(tracker, run_id, rounds, logged, skip=("round", "requested"))
+    key = f"{pair_name(0, 1)}_frames"  # the one pair a → b; read back, as earlier rounds may
+    paths = {r: oracle.scaling.to_q(np.load(out / f"round-{r}" / "trajectories.npz")[key])
+             for r in (0, int(rounds["round"].max()))}  # have run in an interrupted flow run
     before, after = paths[0], paths[max(paths)]
     naive_q = oracle.scaling.to_q(np.linspace(*oracle.anchor_observations(), cfg.stream.frames))
     figs = {"ee_paths.png": plots.ee_paths(
@@ -105,15 +111,19 @@ def stream(config: dict, seed: int, folder: str, uri: str, run_id: str) -> str:
 
 
 @flow(name="panda-stream", task_runner=ThreadPoolTaskRunner(max_workers=1))
-def panda_stream(config: dict, uri: str | None = None, outputs: str | None = None) -> dict:
+def panda_stream(config: dict, uri: str | None = None, outputs: str | None = None,
+                 fresh: bool = False) -> dict:
     """Stream-based active learning on the simulated Panda.
 
     Args:
         config: the resolved experiment config (``ExperimentConfig.model_dump(mode="json")``).
         uri: MLflow tracking URI; None uses the project's store (or ``MLFLOW_TRACKING_URI``).
         outputs: root of the output folders; None uses the project's ``outputs/``.
+        fresh: start a new run even if an unfinished run of this config exists (otherwise it
+            is continued).
 
     Returns:
-        parent_run_id, experiment_id, out, and the rounds' and trajectories' records.
+        parent_run_id, experiment_id, out, resumed, and the rounds' and trajectories' records.
     """
-    return stream_parent_run(setup(config), config, "panda", stream, uri, outputs, check_panda)
+    return stream_parent_run(setup(config), config, "panda", stream, uri, outputs, check_panda,
+                             fresh)

@@ -17,12 +17,13 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import torch
 from prefect import flow, task
 from prefect.cache_policies import NO_CACHE
 from prefect.task_runners import ThreadPoolTaskRunner
 
-from flows.common import setup, stream_parent_run
+from flows.common import backfill, setup, stream_parent_run
 from geoal import plots
 from geoal.config import ExperimentConfig
 from geoal.data.pendulum import PendulumImages, PendulumOracle, check_pendulum, make_pendulum
@@ -79,9 +80,11 @@ def stream(config: dict, seed: int, folder: str, uri: str, run_id: str) -> str:
     data = _images(cfg)
     out = Path(folder)
     tracker = Tracker(cfg.name, uri)
+    logged = tracker.steps(run_id, "n_demonstrations")
 
     def on_round(record: StreamRound) -> None:
         tracker.log_metrics(run_id, record.metrics(), step=record.round)
+        logged.add(record.round)
         demos = read_demos(out)
         angles = data.angles
         if demos is not None:  # the demonstrations this round trained on
@@ -94,6 +97,7 @@ def stream(config: dict, seed: int, folder: str, uri: str, run_id: str) -> str:
 
     oracle = PendulumOracle(cfg.stream.anchors, cfg.data.pixel_noise)
     run_stream(cfg, data.images, oracle, out, seed=seed, on_round=on_round)
+    backfill(tracker, run_id, pd.read_csv(out / "rounds.csv"), logged, skip=("round", "requested"))
     for name in ("rounds.csv", "trajectories.csv", "demos.npz"):
         if (out / name).exists():
             tracker.log_file(run_id, out / name)
@@ -101,15 +105,20 @@ def stream(config: dict, seed: int, folder: str, uri: str, run_id: str) -> str:
 
 
 @flow(name="pendulum-stream", task_runner=ThreadPoolTaskRunner(max_workers=1))
-def pendulum_stream(config: dict, uri: str | None = None, outputs: str | None = None) -> dict:
+def pendulum_stream(config: dict, uri: str | None = None, outputs: str | None = None,
+                    fresh: bool = False) -> dict:
     """Stream-based active learning on the image pendulum.
 
     Args:
         config: the resolved experiment config (``ExperimentConfig.model_dump(mode="json")``).
         uri: MLflow tracking URI; None uses the project's store (or ``MLFLOW_TRACKING_URI``).
         outputs: root of the output folders; None uses the project's ``outputs/``.
+        fresh: start a new run even if an unfinished run of this config exists (otherwise it
+            is continued).
 
     Returns:
-        parent_run_id, experiment_id, out (the output folder), and the per-round table's records.
+        parent_run_id, experiment_id, out (the output folder), resumed, and the per-round
+        table's records.
     """
-    return stream_parent_run(setup(config), config, "pendulum", stream, uri, outputs, check_pendulum)
+    return stream_parent_run(setup(config), config, "pendulum", stream, uri, outputs,
+                             check_pendulum, fresh)

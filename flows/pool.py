@@ -6,11 +6,13 @@
 
 Tasks take small, hashable inputs (the resolved config as a dict, a seed, a strategy name,
 folder paths, run ids) and call into geoal. Lanes are independent tasks: the flow's task runner
-decides how many run at once. The default runs one at a time — training seeds torch's global RNG,
-so lanes sharing a process must not overlap; parallel lanes need one process each (Dask).
+decides how many run at once (`flows.common.lane_runner`, ``runner`` in the config): one at a
+time by default — training seeds torch's global RNG, so lanes sharing a process must not overlap;
+``runner.kind: dask`` runs them in parallel, one worker process each.
 
-Files: ``outputs/<name>/<parent run id>/`` holds ``seed-<s>/round-0/`` (model.pt, metrics.json)
-and ``<strategy>-seed<s>/`` (acquired.csv, rounds.csv) for each lane, and the comparison tables.
+Files: ``outputs/<name>/<parent run id>/`` holds run.json (`geoal.runs`), ``seed-<s>/round-0/``
+(model.pt, metrics.json) and ``<strategy>-seed<s>/`` (acquired.csv, rounds.csv, round-<r>/) for
+each lane, and the comparison tables. A rerun after a crash continues them.
 """
 
 from __future__ import annotations
@@ -26,21 +28,14 @@ from prefect import flow, task
 from prefect.cache_policies import NO_CACHE
 from prefect.task_runners import ThreadPoolTaskRunner
 
-from flows.common import setup
-from geoal import plots, report, settings
+from flows.common import backfill, close_run, lane_runner, open_run, setup
+from geoal import plots, report
 from geoal.acquisition import get_strategy
 from geoal.config import ExperimentConfig
 from geoal.data import load_dataset
 from geoal.demo import latent_grid
 from geoal.geometry import log_magnification_factor
-from geoal.pool import (
-    check_run,
-    fit_round,
-    load_round_zero,
-    read_acquired,
-    run_lane,
-    save_round_zero,
-)
+from geoal.pool import check_run, fit_round, has_fit, load_fit, read_acquired, run_lane, save_fit
 from geoal.tracking import Tracker
 
 log = logging.getLogger("geoal.flows.pool")
@@ -48,12 +43,16 @@ log = logging.getLogger("geoal.flows.pool")
 
 @task(cache_policy=NO_CACHE, task_run_name="round0-seed{seed}")
 def round_zero(config: dict, seed: int, folder: str) -> str:
-    """Train, calibrate and evaluate a seed's round-0 model; persist it for its lanes."""
+    """Train, calibrate and evaluate a seed's round-0 model; persist it for its lanes (kept from
+    an earlier, interrupted flow run if it finished there)."""
     cfg = setup(config)
+    if has_fit(Path(folder)):
+        log.info("seed %d round 0: done in an earlier flow run", seed)
+        return folder
     t0 = time.perf_counter()
     fit = fit_round(cfg, load_dataset(cfg), [], seed)
     fit.metrics["round_seconds"] = time.perf_counter() - t0
-    save_round_zero(fit, Path(folder))
+    save_fit(fit, Path(folder))
     log.info("seed %d round 0: test error %.4g, α %.3g, τ %.3g (%.0f s)", seed,
              fit.metrics["test_recon_error"], fit.metrics["alpha"], fit.metrics["tau"],
              fit.metrics["train_seconds"])
@@ -63,14 +62,21 @@ def round_zero(config: dict, seed: int, folder: str) -> str:
 @task(cache_policy=NO_CACHE, task_run_name="{strategy}-seed{seed}")
 def lane(config: dict, strategy: str, seed: int, round0: str, folder: str,
          uri: str, run_id: str) -> str:
-    """Rounds 0..R of one (strategy, seed) lane, each round logged to the lane's child run."""
+    """Rounds 0..R of one (strategy, seed) lane, each round logged to the lane's child run;
+    rounds an interrupted flow run finished are kept (and logged if their write was lost)."""
     cfg = setup(config)
     tracker = Tracker(cfg.name, uri)
+    logged = tracker.steps(run_id, "n_train")
+
+    def on_round(r: int, metrics: dict) -> None:
+        tracker.log_metrics(run_id, metrics, step=r)
+        logged.add(r)
+
     ok = False
     try:
-        run_lane(cfg, load_dataset(cfg), get_strategy(strategy, cfg.acquisition), seed,
-                 load_round_zero(Path(round0)), Path(folder),
-                 on_round=lambda r, metrics: tracker.log_metrics(run_id, metrics, step=r))
+        rounds = run_lane(cfg, load_dataset(cfg), get_strategy(strategy, cfg.acquisition), seed,
+                          load_fit(Path(round0)), Path(folder), on_round=on_round)
+        backfill(tracker, run_id, rounds, logged)
         for name in ("acquired.csv", "rounds.csv"):
             tracker.log_file(run_id, Path(folder) / name)
         ok = True
@@ -80,47 +86,49 @@ def lane(config: dict, strategy: str, seed: int, round0: str, folder: str,
 
 
 @flow(name="pool-active-learning", task_runner=ThreadPoolTaskRunner(max_workers=1))
-def pool_active_learning(config: dict, uri: str | None = None, outputs: str | None = None) -> dict:
+def pool_active_learning(config: dict, uri: str | None = None, outputs: str | None = None,
+                         fresh: bool = False) -> dict:
     """Compare acquisition strategies on a pool (the config's ``acquisition`` section).
+
+    Rerunning after a crash continues the unfinished run of the same config (`flows.common.open_run`):
+    finished rounds are read back, not recomputed.
 
     Args:
         config: the resolved experiment config (``ExperimentConfig.model_dump(mode="json")``).
         uri: MLflow tracking URI; None uses the project's store (or ``MLFLOW_TRACKING_URI``).
         outputs: root of the output folders; None uses the project's ``outputs/``.
+        fresh: start a new run even if an unfinished run of this config exists.
 
     Returns:
-        parent_run_id, experiment_id, out (the output folder), and the comparison table's records.
+        parent_run_id, experiment_id, out (the output folder), resumed, and the comparison
+        table's records.
     """
     cfg = setup(config)
     acq = cfg.acquisition
     dataset = load_dataset(cfg)  # bad data or config fail here, before any run exists
     check_run(cfg, dataset)
-
-    tracker = Tracker(cfg.name, uri)
-    parent = tracker.start_parent(f"{cfg.name}-{cfg.digest()}", config,
-                                  tags={"config_digest": cfg.digest(), "flow": "pool"})
-    out = Path(outputs or settings.OUTPUTS_DIR) / cfg.name / parent
-    children = {(s, seed): tracker.start_child(parent, s, seed)
-                for seed in acq.seeds for s in acq.strategies}  # all runs exist before fan-out
+    keys = [(s, seed) for seed in acq.seeds for s in acq.strategies]
+    tracker, run = open_run(cfg, config, "pool", uri, outputs, lanes=keys, fresh=fresh)
+    out, parent = run.path, run.parent_run_id
     log.info("parent run %s: %d strategies × %d seeds × %d rounds → %s", parent,
              len(acq.strategies), len(acq.seeds), acq.rounds, out)
     ok = False
     try:
-        zero = {seed: round_zero.submit(config, seed, str(out / f"seed-{seed}" / "round-0"))
+        with lane_runner(cfg, config) as (runner, task_config):
+            zero = {seed: runner.submit(round_zero, {
+                "config": task_config, "seed": seed, "folder": str(out / f"seed-{seed}" / "round-0")})
                 for seed in acq.seeds}
-        futures = {key: lane.submit(config, key[0], key[1], zero[key[1]],
-                                    str(out / f"{key[0]}-seed{key[1]}"), tracker.uri, run_id)
-                   for key, run_id in children.items()}
-        folders = {key: Path(f.result()) for key, f in futures.items()}
+            futures = {(s, seed): runner.submit(lane, {
+                "config": task_config, "strategy": s, "seed": seed, "round0": zero[seed],
+                "folder": str(out / f"{s}-seed{seed}"), "uri": tracker.uri,
+                "run_id": run.children[f"{s}-seed{seed}"]}) for s, seed in keys}
+            folders = {key: Path(f.result()) for key, f in futures.items()}
         table = _compare(cfg, dataset, tracker, parent, out, folders)
         ok = True
     finally:
-        if not ok:
-            for run_id in children.values():
-                tracker.end(run_id, ok=False)
-        tracker.end(parent, ok)
+        close_run(tracker, run, ok)
     return {"parent_run_id": parent, "experiment_id": tracker.experiment_id, "out": str(out),
-            "comparison": table.to_dict(orient="records")}
+            "resumed": run.resumed, "comparison": table.to_dict(orient="records")}
 
 
 def _compare(cfg: ExperimentConfig, dataset, tracker: Tracker, parent: str, out: Path,
@@ -174,7 +182,7 @@ def _figures(cfg, dataset, rounds: pd.DataFrame, out: Path, folders) -> dict:
             {s: p["round"].to_numpy() for s, p in picks.items()}, pool=dataset.pool,
             title=f"{cfg.name}: points acquired in rounds 0..{acq.rounds - 1} (seed {seed})")
     if cfg.model.z_dim == 2:
-        fit = load_round_zero(out / f"seed-{seed}" / "round-0")
+        fit = load_fit(out / f"seed-{seed}" / "round-0")
         model = fit.model
         z = model.encoder_means(torch.as_tensor(dataset.train))
         xs, ys, grid = latent_grid(z)

@@ -1,7 +1,10 @@
 """The ``geoal`` command.
 
-    geoal run CONFIG [--set a.b=value ...]                run the flow the config names
+    geoal run CONFIG [--set a.b=value ...] [--runner dask] [--fresh]
+                                                          run the flow the config names (a rerun
+                                                          after a crash continues it)
     geoal demo CONFIG [--set a.b=value ...] [--out DIR]   train one toy model, write its figures
+    geoal compare [EXPERIMENT]                            strategies over all finished runs (MLflow)
     geoal ui [--port N]                                   MLflow UI on the project's store
 
 Bad input (config, data, model file) gives one line on stderr naming the cause and the fix, exit
@@ -21,12 +24,14 @@ from pathlib import Path
 import pandas as pd
 
 import geoal  # noqa: F401 — applies the offline defaults before anything else is imported
-from geoal import report, settings
+from geoal import report, runs, settings
 from geoal.config import ConfigError, load_config
 from geoal.data import DataError, load_dataset
 from geoal.model import CalibrationError, CheckpointError
+from geoal.runs import RunError
+from geoal.tracking import TrackingError, check_store
 
-USER_ERRORS = (ConfigError, DataError, CheckpointError, CalibrationError)
+USER_ERRORS = (ConfigError, DataError, CheckpointError, CalibrationError, RunError, TrackingError)
 log = logging.getLogger("geoal")
 
 
@@ -49,8 +54,21 @@ FLOWS = {"pool": "flows.pool:pool_active_learning", "pendulum": "flows.pendulum:
 """Flows by the config's ``flow`` field."""
 
 
-def _run(args: argparse.Namespace) -> int:
-    cfg = load_config(args.config, args.set)
+def _runner_overrides(args: argparse.Namespace) -> list[str]:
+    """--runner / --workers / --dask-address as config overrides (they are config fields)."""
+    out = []
+    if args.runner:
+        out.append(f"runner.kind={args.runner}")
+    if args.workers:
+        out.append(f"runner.workers={args.workers}")
+    if args.dask_address:
+        out += ["runner.kind=dask", f"runner.address={args.dask_address}"]
+    return out
+
+
+def _check(cfg, fresh: bool) -> None:
+    """Everything a run can reject before Prefect or MLflow start: data, strategies, budget,
+    model shape, the tracking store, the checkpoints of an unfinished run to continue."""
     if cfg.flow == "pool":  # bad data, strategies or budget fail here, before Prefect or MLflow start
         from geoal.pool import check_run
 
@@ -63,11 +81,25 @@ def _run(args: argparse.Namespace) -> int:
         from geoal.data.panda import check_panda
 
         check_panda(cfg)
+    uri = settings.mlflow_tracking_uri()
+    check_store(uri)
+    if not fresh and (earlier := runs.precheck(settings.OUTPUTS_DIR / cfg.name,
+                                               runs.run_key(cfg), uri)):
+        log.info("continuing the unfinished run in %s (--fresh starts a new one)", earlier)
+
+
+def _flow(cfg):
     module, _, name = FLOWS[cfg.flow].partition(":")
-    flow_fn = getattr(importlib.import_module(module), name)
+    return getattr(importlib.import_module(module), name)
+
+
+def _run(args: argparse.Namespace) -> int:
+    cfg = load_config(args.config, [*args.set, *_runner_overrides(args)])
+    _check(cfg, args.fresh)
+    flow_fn = _flow(cfg)
     if not os.environ.get("PREFECT_API_URL"):
         log.info("starting Prefect's temporary local API (about 10 s; set PREFECT_API_URL to use a server)")
-    result = flow_fn(cfg.model_dump(mode="json"))
+    result = flow_fn(cfg.model_dump(mode="json"), fresh=args.fresh)
     print()
     if "comparison" in result:
         table = pd.DataFrame(result["comparison"])
@@ -86,6 +118,43 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _compare(args: argparse.Namespace) -> int:
+    from geoal.tracking import Tracker
+
+    uri = settings.mlflow_tracking_uri()
+    check_store(uri)
+    if args.experiment:
+        names = [args.experiment]
+    else:
+        from mlflow.tracking import MlflowClient
+
+        names = [e.name for e in MlflowClient(uri).search_experiments() if e.name != "Default"]
+    shown = 0
+    cols = ["strategy", "runs", "lanes", "final_mean", "final_std", "auc_mean", "auc_std",
+            "auc_ratio_random", "final_ratio_random", "wins_random"]
+    for name in names:
+        rounds = Tracker(name, uri).lane_rounds() if _has_experiment(uri, name) else pd.DataFrame()
+        if rounds.empty:
+            continue
+        table = report.across_runs(rounds)
+        print(f"\n{name}: {rounds['parent_run_id'].nunique()} finished runs "
+              f"(final error, AUC = mean test reconstruction error over rounds; ratios to random "
+              f"paired by run and seed)\n")
+        print(report.markdown(table[[c for c in cols if c in table]]))
+        shown += 1
+    if not shown:
+        where = f"experiment '{args.experiment}'" if args.experiment else "any experiment"
+        raise ConfigError(f"no finished pool-based runs in {where} of {uri}; run one "
+                          "(geoal run configs/toy-quick.yaml) or name another experiment")
+    return 0
+
+
+def _has_experiment(uri: str, name: str) -> bool:
+    from mlflow.tracking import MlflowClient
+
+    return MlflowClient(uri).get_experiment_by_name(name) is not None
+
+
 def _ui(args: argparse.Namespace) -> int:
     uri = settings.mlflow_tracking_uri()
     print(f"MLflow UI for {uri} on http://127.0.0.1:{args.port} (Ctrl-C to stop)")
@@ -97,6 +166,14 @@ def _ui(args: argparse.Namespace) -> int:
     return subprocess.call(cmd)
 
 
+def _runner_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--runner", choices=("sequential", "dask"),
+                        help="where the lanes run (default: the config's runner.kind)")
+    parser.add_argument("--workers", type=int, help="dask LocalCluster worker processes")
+    parser.add_argument("--dask-address", metavar="tcp://HOST:PORT",
+                        help="run the lanes on an existing Dask cluster")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="geoal", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -104,6 +181,10 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("config", help="experiment YAML, e.g. configs/toy-quick.yaml")
     run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                      help="override a config value, e.g. --set acquisition.k=5 (repeatable)")
+    _runner_arguments(run)
+    run.add_argument("--fresh", action="store_true",
+                     help="start a new run even if an unfinished run of this config exists "
+                          "(by default a rerun continues it)")
     run.set_defaults(func=_run)
     demo = sub.add_parser("demo", help="train the toy model and write its figures")
     demo.add_argument("config", help="experiment YAML, e.g. configs/toy-quick.yaml")
@@ -111,6 +192,11 @@ def build_parser() -> argparse.ArgumentParser:
                       help="override a config value, e.g. --set train.lr=1e-3 (repeatable)")
     demo.add_argument("--out", help="output folder (default: outputs/<config name>)")
     demo.set_defaults(func=_demo)
+    compare = sub.add_parser("compare", help="per-strategy table over every finished run of an "
+                             "experiment, read from MLflow")
+    compare.add_argument("experiment", nargs="?",
+                         help="MLflow experiment (= config name); default: every experiment")
+    compare.set_defaults(func=_compare)
     ui = sub.add_parser("ui", help="open the MLflow UI on the project's store")
     ui.add_argument("--port", type=int, default=5000)
     ui.set_defaults(func=_ui)

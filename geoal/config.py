@@ -285,6 +285,28 @@ class StreamConfig(_Strict):
     the smoothness figures (largest angle jump, largest consecutive-frame distance)."""
 
 
+# ----------------------------------------------------------------------------- execution
+
+
+class RunnerConfig(_Strict):
+    """Where a pool flow's strategy × seed lanes run. Execution only: not part of `digest`, and
+    the results do not depend on it as long as ``torch_threads`` is set (numerics depend on the
+    thread count)."""
+
+    kind: Literal["sequential", "dask"] = "sequential"
+    """``sequential``: one lane at a time in the flow's process. ``dask``: lanes in parallel on
+    dask.distributed workers (prefect-dask), one lane at a time per worker process — training
+    seeds torch's global RNG, so lanes must not share a process."""
+    workers: PositiveInt | None = None
+    """Worker processes of the LocalCluster (None: CPU cores // torch threads per worker, at
+    least 1). Each worker runs ``torch_threads`` torch threads, or cores // workers when
+    ``torch_threads`` is None, so the cores are not oversubscribed."""
+    address: str | None = None
+    """Scheduler address of an existing Dask cluster (``tcp://host:8786``) instead of a
+    LocalCluster; its workers need the same geoal installed, the Prefect API, the MLflow store
+    and the output folder (see the README, multi-host runs)."""
+
+
 # ----------------------------------------------------------------------------- experiment
 
 
@@ -313,10 +335,14 @@ class ExperimentConfig(_Strict):
     torch_threads: PositiveInt | None = None
     """torch intra-op threads, set once at the entry point (None: torch's default). Training
     numerics depend on it; results are deterministic per thread count."""
+    runner: RunnerConfig = RunnerConfig()
+    """Where the lanes run (``geoal run --runner dask``)."""
 
     def digest(self) -> str:
-        """A short, stable hash of the resolved config (for file names and cache keys)."""
-        blob = json.dumps(self.model_dump(mode="json"), sort_keys=True).encode()
+        """A short, stable hash of what determines the results: the resolved config without
+        ``runner`` and ``train.progress_bar`` (for run keys and tags)."""
+        tree = self.model_dump(mode="json", exclude={"runner": True, "train": {"progress_bar"}})
+        blob = json.dumps(tree, sort_keys=True).encode()
         return hashlib.sha256(blob).hexdigest()[:12]
 
 

@@ -33,3 +33,7 @@ class Oracle(ABC):
     @abstractmethod
     def measure(self, frames: np.ndarray) -> dict[str, float]:
         """Smoothness figures of decoded frames (F, D) along a trajectory (larger = rougher)."""
+
+    def replay(self, demo: Demonstration) -> None:  # noqa: B027 — optional hook, no-op default
+        """Take note of a demonstration an earlier, interrupted run recorded (it is not asked
+        for again). Oracles that keep what they have shown override this."""

@@ -10,14 +10,15 @@ Pairing: round 0 is the same model for every strategy of a seed (`fit_round` onc
 round r ≥ 1 trains from ``derive_seed(seed, "round", r)`` for every strategy, so strategies of a
 seed differ only by the data they acquired.
 
-Files of a lane folder (each rewritten atomically after every round, so a crash loses at most the
-round in progress and never an acquired point):
+Files of a lane folder (each written atomically in every round, so a crash loses at most the
+round in progress and never an acquired point; `run_lane` continues from them):
     acquired.csv   one row per acquired point: round, strategy, seed, pool_index, score,
                    region, x_0 … x_{D-1}
     rounds.csv     one row per finished round: the metrics of `ROUND_METRICS`, per-region test
                    errors, alpha_residual, train_seconds, attempts, training_failed and
                    round_seconds (the round's wall time in this lane; at round 0 only the
                    acquisition, since the training is shared)
+    round-<r>/     model.pt and metrics.json of round r ≥ 1 (`save_fit`)
 
 No MLflow or Prefect here: the flow passes ``on_round`` to record each round where it wants.
 """
@@ -41,7 +42,7 @@ from geoal.config import ConfigError, ExperimentConfig
 from geoal.data import Dataset
 from geoal.data.toy import REGION_NAMES
 from geoal.fit import fit
-from geoal.model import IWAE, load_model, save_model
+from geoal.model import IWAE, CheckpointError, load_model, save_model
 from geoal.seeding import derive_seed
 
 log = logging.getLogger(__name__)
@@ -175,8 +176,9 @@ def _append(lane_dir: Path, name: str, rows: pd.DataFrame) -> None:
     _write_csv(rows if old is None else pd.concat([old, rows], ignore_index=True), path)
 
 
-def save_round_zero(fit: RoundFit, folder: Path) -> None:
-    """Persist a seed's shared round-0 model and metrics (model.pt, metrics.json)."""
+def save_fit(fit: RoundFit, folder: Path) -> None:
+    """Persist a round's model and metrics (model.pt, then metrics.json: a folder with
+    metrics.json is complete)."""
     folder.mkdir(parents=True, exist_ok=True)
     save_model(fit.model, folder / "model.pt", meta={"alpha": fit.metrics["alpha"]})
     tmp = folder / ".metrics.json.tmp"
@@ -184,10 +186,21 @@ def save_round_zero(fit: RoundFit, folder: Path) -> None:
     os.replace(tmp, folder / "metrics.json")
 
 
-def load_round_zero(folder: Path) -> RoundFit:
-    """Read what `save_round_zero` wrote."""
+def load_fit(folder: Path) -> RoundFit:
+    """Read what `save_fit` wrote. Raises `CheckpointError` for a missing or corrupt model."""
     model, _ = load_model(folder / "model.pt")
-    return RoundFit(model, json.loads((folder / "metrics.json").read_text()))
+    try:
+        metrics = json.loads((folder / "metrics.json").read_text())
+    except (OSError, ValueError):
+        raise CheckpointError(f"{folder / 'metrics.json'}: unreadable round metrics; "
+                              f"delete {folder} to retrain that round") from None
+    return RoundFit(model, metrics)
+
+
+def has_fit(folder: Path) -> bool:
+    """Whether ``folder`` holds a round `save_fit` finished writing (delete model.pt to make a
+    resumed run retrain that round)."""
+    return (folder / "metrics.json").is_file() and (folder / "model.pt").is_file()
 
 
 # ----------------------------------------------------------------------------- a lane
@@ -204,34 +217,56 @@ def run_lane(
 ) -> pd.DataFrame:
     """Rounds 0..R of one strategy × seed lane, starting from the seed's shared round-0 fit.
 
+    Continues what an interrupted call left in ``lane_dir``: rounds listed in rounds.csv are not
+    recomputed; the round in progress reuses its saved model (``round-<r>/``) and its acquired
+    points if they were written, so nothing is trained or acquired twice. Round r's files are
+    written in the order model → acquired.csv → rounds.csv.
+
     Args:
         cfg: the experiment (``cfg.acquisition`` holds k, R, warm_start).
         dataset: training, test and pool data.
         strategy: the acquisition strategy.
         seed: the lane's seed.
         round_zero: the seed's round-0 model and metrics (shared by its strategies).
-        lane_dir: folder for acquired.csv and rounds.csv (created).
-        on_round: called after each round with (round, metrics).
+        lane_dir: folder for acquired.csv, rounds.csv and round-<r>/ (created).
+        on_round: called after each round this call finishes with (round, metrics).
 
     Returns:
         rounds.csv as a frame: one row per round, columns round, strategy, seed and the metrics.
+
+    Raises:
+        CheckpointError: the lane folder holds files of another lane or of an inconsistent run.
     """
     acq = cfg.acquisition
     lane_dir.mkdir(parents=True, exist_ok=True)
-    if (lane_dir / "rounds.csv").exists() or (lane_dir / "acquired.csv").exists():
-        raise FileExistsError(f"{lane_dir}: the lane folder holds an earlier lane; use a new folder")
-    acquired: list[int] = []
+    done, got = read_rounds(lane_dir), read_acquired(lane_dir)
+    start = len(done)
+    _check_lane(lane_dir, done, got, strategy.name, seed, acq.k, acq.rounds)
+    acquired = got[got["round"] < start]["pool_index"].tolist() if len(got) else []
+    pending = got[got["round"] == start] if len(got) else got  # acquired, round not finished
     fit = round_zero
-    for r in range(acq.rounds + 1):
+    if start > 1 and acq.warm_start:
+        fit = load_fit(lane_dir / f"round-{start - 1}")
+    if start:
+        log.info("  %-12s seed %d: rounds 0..%d done in an earlier flow run%s", strategy.name, seed,
+                 start - 1, "" if start > acq.rounds else ", continuing")
+    for r in range(start, acq.rounds + 1):
         t0 = time.perf_counter()
         if r > 0:
-            fit = fit_round(cfg, dataset, acquired, round_seed(seed, r),
-                            init=fit.model if acq.warm_start else None)
+            folder = lane_dir / f"round-{r}"
+            if has_fit(folder):
+                fit = load_fit(folder)
+            else:
+                fit = fit_round(cfg, dataset, acquired, round_seed(seed, r),
+                                init=fit.model if acq.warm_start else None)
+                save_fit(fit, folder)
         if r < acq.rounds:
-            gen = torch.Generator().manual_seed(derive_seed(seed, "acquire", strategy.name, r))
-            idx, scores = acquire(strategy, fit.model, dataset, acquired, acq.k, gen)
-            rows = _provenance(dataset, idx, scores, r, strategy.name, seed)
-            _append(lane_dir, "acquired.csv", rows)
+            if r == start and len(pending):
+                idx = pending["pool_index"].to_numpy()
+            else:
+                gen = torch.Generator().manual_seed(derive_seed(seed, "acquire", strategy.name, r))
+                idx, scores = acquire(strategy, fit.model, dataset, acquired, acq.k, gen)
+                _append(lane_dir, "acquired.csv", _provenance(dataset, idx, scores, r, strategy.name, seed))
             acquired += idx.tolist()
         metrics = {**fit.metrics, "round_seconds": time.perf_counter() - t0}
         _append(lane_dir, "rounds.csv",
@@ -242,6 +277,26 @@ def run_lane(
         if on_round is not None:
             on_round(r, metrics)
     return read_rounds(lane_dir)
+
+
+def _check_lane(lane_dir: Path, done: pd.DataFrame, got: pd.DataFrame, strategy: str, seed: int,
+                k: int, rounds: int) -> None:
+    """The files an earlier call left must be this lane's: rounds 0..n−1 finished, k distinct
+    points acquired in each finished round < R, and k or none in round n (one append)."""
+    def bad(why: str) -> CheckpointError:
+        return CheckpointError(f"{lane_dir}: {why}; move the folder away to start the lane afresh")
+
+    for frame, name in ((done, "rounds.csv"), (got, "acquired.csv")):
+        if len(frame) and (set(frame["strategy"]) != {strategy} or set(frame["seed"]) != {seed}):
+            raise bad(f"{name} belongs to another lane (expected {strategy}, seed {seed})")
+    if len(done) and done["round"].tolist() != list(range(len(done))):
+        raise bad("rounds.csv does not list rounds 0, 1, … in order")
+    counts = got.groupby("round").size().to_dict() if len(got) else {}
+    full = range(min(len(done), rounds))
+    if (any(counts.get(r) != k for r in full)
+            or any(r not in full and (r != len(done) or c != k) for r, c in counts.items())
+            or (len(got) and not got["pool_index"].is_unique)):
+        raise bad(f"acquired.csv does not hold k = {k} distinct points per finished round")
 
 
 def _provenance(dataset: Dataset, idx: np.ndarray, scores: np.ndarray, round_: int,

@@ -94,6 +94,22 @@ def comparison(rounds: pd.DataFrame, baseline: str = "random") -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def across_runs(rounds: pd.DataFrame, baseline: str = "random") -> pd.DataFrame:
+    """`comparison` over several flow runs: a lane is (parent run, seed), so ratios pair the
+    strategies of one seed within one run; adds ``runs`` (how many runs ran the strategy) and
+    names the lane count ``lanes``.
+
+    Args:
+        rounds: `geoal.tracking.Tracker.lane_rounds` (a ``parent_run_id`` column added to the
+            rounds table).
+    """
+    keyed = rounds.assign(seed=rounds["parent_run_id"].str[:8] + "/" + rounds["seed"].astype(str))
+    table = comparison(keyed, baseline).rename(columns={"seeds": "lanes"})
+    n_runs = rounds.groupby("strategy")["parent_run_id"].nunique()
+    table.insert(1, "runs", table["strategy"].map(n_runs).astype(int))
+    return table.sort_values("auc_mean", kind="stable").reset_index(drop=True)
+
+
 def pairwise(rounds: pd.DataFrame, column: str = "auc") -> pd.DataFrame:
     """Every ordered pair of strategies: the paired ratio of ``column`` (see `paired`)."""
     lanes = lane_summary(rounds)

@@ -6,6 +6,7 @@ anything in geoal, so that:
 * telemetry is off (``DO_NOT_TRACK``, ``MLFLOW_DISABLE_TELEMETRY``,
   ``PREFECT_SERVER_ANALYTICS_ENABLED``; the string ``true``/``false`` as those tools expect);
 * Prefect keeps its state under the project (``PREFECT_HOME=<project>/.prefect``);
+* dask.distributed logs warnings only (``DASK_LOGGING__DISTRIBUTED``);
 * MLflow writes to ``sqlite:///<project>/mlruns/mlflow.db`` with artifacts under ``mlruns/``.
 
 A variable the user has already set always wins (``os.environ.setdefault``).
@@ -22,13 +23,15 @@ _PKG_PARENT = Path(__file__).resolve().parent.parent
 PROJECT_ROOT = _PKG_PARENT if (_PKG_PARENT / "pyproject.toml").exists() else Path.cwd()
 
 MLRUNS_DIR = PROJECT_ROOT / "mlruns"
-OUTPUTS_DIR = PROJECT_ROOT / "outputs"
+#: Root of the flows' output folders (``GEOAL_OUTPUTS`` overrides).
+OUTPUTS_DIR = Path(os.environ.get("GEOAL_OUTPUTS") or PROJECT_ROOT / "outputs")
 
 _DEFAULTS = {
     "DO_NOT_TRACK": "true",
     "MLFLOW_DISABLE_TELEMETRY": "true",
     "PREFECT_SERVER_ANALYTICS_ENABLED": "false",
     "PREFECT_HOME": str(PROJECT_ROOT / ".prefect"),
+    "DASK_LOGGING__DISTRIBUTED": "warning",  # dask's per-worker INFO lines drown the progress
 }
 
 

@@ -11,7 +11,7 @@ The loop stops when no trajectory exceeds τ, or after ``stream.rounds`` retrain
 uses only points along the geodesics (stream-based: no pool is scored).
 
 Files of the folder (rewritten atomically after every round; a crash loses at most the round in
-progress and never a demonstration):
+progress and never a demonstration; `run_stream` continues from them):
     demos.npz          every requested demonstration: observations (M, D), states (M, S),
                        round (M,), pair (M,) index into the pairs, demo (M,) index in its request
     trajectories.csv   one row per (round, pair): max_mf, max_mf_over_tau, exceeds, length, the
@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import logging
 import os
+import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -37,8 +38,8 @@ import torch
 from geoal.config import ExperimentConfig, StreamConfig
 from geoal.fit import Fit, fit
 from geoal.geometry import Geodesic, GeodesicOptions, geodesic, resample
-from geoal.model import save_model
-from geoal.oracle import Oracle
+from geoal.model import CheckpointError, save_model
+from geoal.oracle import Demonstration, Oracle
 from geoal.seeding import derive_seed
 
 log = logging.getLogger(__name__)
@@ -168,7 +169,11 @@ def run_stream(
     seed: int | None = None,
     on_round: Callable[[StreamRound], None] | None = None,
 ) -> list[StreamRound]:
-    """The stream loop (module docstring). Refuses a folder with earlier files.
+    """The stream loop (module docstring).
+
+    Continues what an interrupted call left in ``folder``: rounds listed in rounds.csv are not
+    recomputed, and demonstrations recorded in demos.npz are reused, never asked for again (the
+    round in progress is retrained; training is deterministic under the seed).
 
     Args:
         cfg: experiment config (model, train, calibration, stream).
@@ -179,23 +184,38 @@ def run_stream(
         on_round: called after each round with its record (e.g. to log it).
 
     Returns:
-        The rounds, in order.
+        The rounds this call ran, in order.
     """
     scfg = cfg.stream
     seed = cfg.seed if seed is None else seed
     folder = Path(folder)
-    if folder.exists() and any(folder.iterdir()):
-        raise FileExistsError(f"{folder} already holds a stream run; use a new folder")
     folder.mkdir(parents=True, exist_ok=True)
+    pair_list = pairs(len(oracle.anchor_observations()), scfg.cyclic)
+    names = [pair_name(i, j) for i, j in pair_list]
+    rows, round_rows, stored = _read_state(folder)
+    start = len(round_rows)
     obs: list[np.ndarray] = []
     states: list[np.ndarray] = []
     tags: list[np.ndarray] = []  # (F, 3): round, pair, demo
-    pair_list = pairs(len(oracle.anchor_observations()), scfg.cyclic)
-    names = [pair_name(i, j) for i, j in pair_list]
+    earlier: dict[tuple[int, int, int], Demonstration] = {}  # recorded, round not finished
+    if stored is not None:
+        for key in sorted({tuple(t) for t in np.stack([stored["round"], stored["pair"],
+                                                       stored["demo"]], 1).tolist()}):
+            sel = (stored["round"] == key[0]) & (stored["pair"] == key[1]) & (stored["demo"] == key[2])
+            demo = Demonstration(stored["observations"][sel], stored["states"][sel])
+            oracle.replay(demo)
+            if key[0] < start:
+                obs.append(demo.observations)
+                states.append(demo.states)
+                tags.append(np.tile(key, (int(sel.sum()), 1)))
+            else:
+                earlier[key] = demo
+    if start:
+        log.info("rounds 0..%d done in an earlier run, continuing", start - 1)
+        if not str(round_rows[-1].get("requested", "") or "").strip() or start > scfg.rounds:
+            return []  # the earlier run had stopped: nothing requested, or the round limit
     rounds: list[StreamRound] = []
-    rows: list[dict] = []
-    round_rows: list[dict] = []
-    for r in range(scfg.rounds + 1):
+    for r in range(start, scfg.rounds + 1):
         x = np.concatenate([x0, *obs]) if obs else x0
         # every round trains from the same seed: rounds differ only by their data
         fitted = fit(cfg, torch.as_tensor(x, dtype=torch.float32), seed)
@@ -205,11 +225,20 @@ def run_stream(
         for k in requested:
             i, j = pair_list[k]
             for d in range(scfg.demos_per_request):
-                demo = oracle.demonstrate(i, j, scfg.demo_frames,
-                                          derive_seed(seed, "demo", r, k, d))
+                demo = earlier.pop((r, k, d), None)  # recorded before the crash: not asked again
+                if demo is None:
+                    demo = oracle.demonstrate(i, j, scfg.demo_frames,
+                                              derive_seed(seed, "demo", r, k, d))
                 obs.append(demo.observations.astype(np.float32))
                 states.append(demo.states.reshape(len(demo.observations), -1))
                 tags.append(np.tile([r, k, d], (len(demo.observations), 1)))
+        for key in [key for key in earlier if key[0] == r]:  # not requested again: kept anyway
+            log.warning("round %d: a demonstration recorded before the crash (pair %d, demo %d) "
+                        "was not requested again; kept", *key)
+            demo = earlier.pop(key)
+            obs.append(demo.observations.astype(np.float32))
+            states.append(demo.states.reshape(len(demo.observations), -1))
+            tags.append(np.tile(key, (len(demo.observations), 1)))
         n_demos = len(tags)  # one entry per demonstration
         record = StreamRound(r, fitted, trajs, [names[k] for k in requested], n_demos)
         _persist(folder, record, obs, states, tags, rows, round_rows)
@@ -223,6 +252,25 @@ def run_stream(
         if not requested:
             break
     return rounds
+
+
+def _read_state(folder: Path) -> tuple[list[dict], list[dict], dict[str, np.ndarray] | None]:
+    """trajectories.csv and rounds.csv records and demos.npz of an earlier call (empty if none).
+    Raises `CheckpointError` when a file is unreadable."""
+    tables = []
+    for name in ("trajectories.csv", "rounds.csv"):
+        path = folder / name
+        try:
+            tables.append(pd.read_csv(path).to_dict(orient="records") if path.is_file() else [])
+        except (OSError, ValueError, pd.errors.ParserError):
+            raise CheckpointError(f"{path}: unreadable; move {folder} away to start afresh") from None
+    try:
+        demos = read_demos(folder)
+    except (OSError, ValueError, KeyError, zipfile.BadZipFile):
+        raise CheckpointError(f"{folder / 'demos.npz'}: unreadable; the recorded demonstrations "
+                              f"cannot be reused — move {folder} away to start afresh") from None
+    finished = {row["round"] for row in tables[1]}
+    return [row for row in tables[0] if row["round"] in finished], tables[1], demos
 
 
 def _persist(folder: Path, record: StreamRound, obs, states, tags, rows, round_rows) -> None:

@@ -18,6 +18,7 @@ import json
 import logging
 import tempfile
 import time
+import urllib.request
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import TypeVar
@@ -52,6 +53,41 @@ def _retry(fn: Callable[..., T]) -> Callable[..., T]:
         raise AssertionError("unreachable")
 
     return wrapped
+
+
+class TrackingError(ValueError):
+    """An MLflow store that cannot be used; the message names it and what to do."""
+
+
+def check_store(uri: str, timeout: float = 5.0) -> None:
+    """Fail before any run exists when the store cannot take one: an HTTP(S) tracking server
+    must answer ``/health``; a sqlite store's folder must be writable (or creatable). Other
+    schemes are left to MLflow.
+
+    Raises:
+        TrackingError: one line naming the URI, the cause and the fix.
+    """
+    parsed = urlparse(uri)
+    if parsed.scheme in ("http", "https"):
+        try:
+            with urllib.request.urlopen(uri.rstrip("/") + "/health", timeout=timeout):
+                pass
+        except (OSError, ValueError) as err:  # URLError, HTTPError, timeouts are OSErrors
+            reason = getattr(err, "reason", err)
+            raise TrackingError(
+                f"MLflow tracking URI {uri}: no tracking server answers ({reason}); start it "
+                "(mlflow server --host 0.0.0.0 --port 5000 ...) or unset MLFLOW_TRACKING_URI to "
+                "use the project's sqlite store") from None
+    elif parsed.scheme == "sqlite":
+        folder = Path(uri.removeprefix("sqlite:///")).absolute().parent
+        existing = next(p for p in (folder, *folder.parents) if p.exists())
+        try:  # a probe file in the nearest existing folder (os.access lies for root)
+            with tempfile.TemporaryFile(dir=existing):
+                pass
+        except OSError as err:
+            raise TrackingError(
+                f"MLflow tracking URI {uri}: cannot write under {existing} ({err.strerror}); "
+                "point MLFLOW_TRACKING_URI at a writable sqlite:///…/mlflow.db") from None
 
 
 def artifact_root(uri: str) -> str | None:
@@ -124,6 +160,18 @@ class Tracker:
         """Mark a run FINISHED (or FAILED)."""
         self.client.set_terminated(run_id, status="FINISHED" if ok else "FAILED")
 
+    @_retry
+    def reopen(self, run_id: str) -> None:
+        """Mark a run RUNNING again (a resumed flow run continues it)."""
+        self.client.update_run(run_id, status="RUNNING")
+
+    def exists(self, run_id: str) -> bool:
+        """Whether the store holds a live (not deleted) run with this id."""
+        try:
+            return self.client.get_run(run_id).info.lifecycle_stage == "active"
+        except MlflowException:
+            return False
+
     # ------------------------------------------------------------------ values
 
     @_retry
@@ -156,6 +204,30 @@ class Tracker:
     def metric_history(self, run_id: str, key: str) -> list[tuple[int, float]]:
         """(step, value) pairs of a metric, by step."""
         return sorted((m.step, m.value) for m in self.client.get_metric_history(run_id, key))
+
+    def steps(self, run_id: str, key: str) -> set[int]:
+        """The steps at which a metric was logged."""
+        return {m.step for m in self.client.get_metric_history(run_id, key)}
+
+    def lane_rounds(self) -> pd.DataFrame:
+        """Every finished pool run of the experiment as one table: a row per (parent run,
+        strategy, seed, round) of its lanes, with ``test_recon_error`` and the per-region errors
+        (read back from the child runs' metric histories). Empty when there is none."""
+        flt = "tags.`geoal.role` = 'parent' and attributes.status = 'FINISHED'"
+        rows = []
+        for parent in self.client.search_runs([self.experiment_id], filter_string=flt,
+                                              max_results=5000):
+            for child in self.children(parent.info.run_id):
+                if child.info.status != "FINISHED":
+                    continue
+                keys = [k for k in child.data.metrics if k.startswith("test_recon_error")]
+                lane = pd.DataFrame({k: dict(self.metric_history(child.info.run_id, k))
+                                     for k in keys}).rename_axis("round").reset_index()
+                lane.insert(0, "seed", int(child.data.tags["seed"]))
+                lane.insert(0, "strategy", child.data.tags["strategy"])
+                lane.insert(0, "parent_run_id", parent.info.run_id)
+                rows.append(lane)
+        return pd.concat(rows, ignore_index=True) if rows else pd.DataFrame()
 
     def children(self, parent_id: str) -> list:
         """The child runs of a parent run."""

@@ -376,6 +376,9 @@ class PandaOracle(Oracle):
         self.demonstrated.append(demo.q)
         return Demonstration(self.scaling.to_x(demo.q), demo.q)
 
+    def replay(self, demo: Demonstration) -> None:
+        self.demonstrated.append(np.asarray(demo.states, dtype=np.float64))
+
     def _shown_points(self) -> np.ndarray:
         """End-effector positions of every 20th configuration shown so far, recomputed only
         when a demonstration was added: (M, 3)."""

@@ -1,0 +1,174 @@
+"""A run's folder under ``outputs/<name>/``: what identifies it, who holds it, how it resumes.
+
+A flow run writes into ``outputs/<name>/<parent run id>/`` and records there, in ``run.json``:
+
+    key            `run_key` of the config (what must match for a rerun to continue this run)
+    uri            the MLflow tracking URI its runs live in
+    parent_run_id  the MLflow parent run
+    children       {"<strategy>-seed<s>": run id} of the pool lanes (empty for stream flows)
+    status         "running" until the flow ends, then "finished"
+
+Rerunning the same command after a crash (``SIGKILL``, an exception, a power cut) finds the newest
+folder with the same key and store whose status is not "finished" and whose lock no live process
+holds, and continues it: the flow's round files (``geoal.pool``, ``geoal.stream``) say which rounds
+are done. A rerun of a finished experiment starts a new run. Two processes never share a folder:
+the flow holds an exclusive ``flock`` on ``<folder>/.lock`` while it runs; the kernel drops it
+when the process dies.
+
+No MLflow or Prefect here (the flows pair the folder with the Tracker).
+"""
+
+from __future__ import annotations
+
+import fcntl
+import hashlib
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from geoal.config import ExperimentConfig
+from geoal.model import CheckpointError, load_model
+
+RUN_FILE = "run.json"
+LOCK_FILE = ".lock"
+
+
+def run_key(cfg: ExperimentConfig) -> str:
+    """What a resumed run must share with the crashed one: the config's `digest` (execution
+    settings excluded) and, for a user's .npz, the bytes of the file (an edited file is new data).
+    """
+    h = hashlib.sha256(cfg.digest().encode())
+    if cfg.data.kind == "npz" and Path(cfg.data.path).is_file():
+        with open(cfg.data.path, "rb") as f:
+            for block in iter(lambda: f.read(1 << 20), b""):
+                h.update(block)
+    return h.hexdigest()[:16]
+
+
+@dataclass
+class RunFolder:
+    """A run folder this process holds (locked until `release` or the process ends)."""
+
+    path: Path
+    """``outputs/<name>/<parent run id>/``."""
+    record: dict
+    """The contents of run.json."""
+    resumed: bool = False
+    """True when the folder comes from an earlier, unfinished flow run."""
+    _lock: object = field(default=None, repr=False)
+
+    @property
+    def parent_run_id(self) -> str:
+        return self.record["parent_run_id"]
+
+    @property
+    def children(self) -> dict[str, str]:
+        return self.record.get("children", {})
+
+    def write(self) -> None:
+        """Rewrite run.json atomically."""
+        tmp = self.path / f".{RUN_FILE}.tmp"
+        tmp.write_text(json.dumps(self.record, indent=2, sort_keys=True))
+        os.replace(tmp, self.path / RUN_FILE)
+
+    def finish(self) -> None:
+        """Mark the run finished (a rerun then starts a new one) and release the lock."""
+        self.record["status"] = "finished"
+        self.write()
+        self.release()
+
+    def release(self) -> None:
+        if self._lock is not None:
+            self._lock.close()  # closing the descriptor drops the flock
+            self._lock = None
+
+
+def _try_lock(folder: Path):
+    """An open, exclusively flocked ``<folder>/.lock``, or None if another process holds it."""
+    handle = open(folder / LOCK_FILE, "a")  # noqa: SIM115 — kept open while the run lives
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        handle.close()
+        return None
+    return handle
+
+
+def _record(folder: Path) -> dict | None:
+    try:
+        return json.loads((folder / RUN_FILE).read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def unfinished(root: Path, key: str, uri: str) -> list[Path]:
+    """Folders under ``root`` with this key and store that are not finished, newest first."""
+    if not root.is_dir():
+        return []
+    found = []
+    for folder in root.iterdir():
+        rec = _record(folder) if folder.is_dir() else None
+        if rec and rec.get("key") == key and rec.get("uri") == uri and rec.get("status") != "finished":
+            found.append(folder)
+    return sorted(found, key=lambda p: (p / RUN_FILE).stat().st_mtime, reverse=True)
+
+
+def claim(root: Path, key: str, uri: str) -> RunFolder | None:
+    """Lock and return the newest unfinished run folder with this key and store that no live
+    process holds; None when there is none (start a new run)."""
+    for folder in unfinished(root, key, uri):
+        lock = _try_lock(folder)
+        if lock is None:
+            continue  # a live flow run holds it
+        rec = _record(folder)
+        if rec is None or rec.get("status") == "finished":  # finished while we looked
+            lock.close()
+            continue
+        return RunFolder(folder, rec, resumed=True, _lock=lock)
+    return None
+
+
+def precheck(root: Path, key: str, uri: str) -> Path | None:
+    """The folder `claim` would continue, its checkpoints checked (`check_checkpoints`), or None.
+    Takes no lock: for a command-line check before the flow starts."""
+    for folder in unfinished(root, key, uri):
+        lock = _try_lock(folder)
+        if lock is None:
+            continue
+        lock.close()
+        check_checkpoints(folder)
+        return folder
+    return None
+
+
+def create(root: Path, key: str, uri: str, parent_run_id: str,
+           children: dict[str, str] | None = None) -> RunFolder:
+    """A new, locked run folder ``root/<parent_run_id>/`` with its run.json."""
+    folder = root / parent_run_id
+    folder.mkdir(parents=True, exist_ok=False)
+    lock = _try_lock(folder)
+    run = RunFolder(folder, {"key": key, "uri": uri, "parent_run_id": parent_run_id,
+                             "children": dict(children or {}), "status": "running"}, _lock=lock)
+    run.write()
+    return run
+
+
+class RunError(ValueError):
+    """A run folder that cannot be continued; the message names it and what to do."""
+
+
+def check_checkpoints(folder: Path) -> None:
+    """Every model file an unfinished run left loads, checked before anything resumes.
+
+    Raises:
+        CheckpointError: naming the file and the fix (delete it to recompute it, or --fresh).
+    """
+    for path in sorted(Path(folder).rglob("model.pt")):
+        try:
+            load_model(path)
+        except CheckpointError as err:
+            cause = str(err).split("(", 1)[-1].split(")", 1)[0] if "(" in str(err) else "unreadable"
+            raise CheckpointError(
+                f"{path}: corrupt checkpoint of the unfinished run to continue ({cause}); delete "
+                "the file to recompute that round, or rerun with --fresh to start a new run") from None

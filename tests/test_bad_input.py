@@ -1,0 +1,134 @@
+"""Bad input to ``geoal run``: one line naming the cause and the fix, exit status 2, no
+traceback, nothing written, no MLflow run created and the earlier runs of the store untouched.
+
+Runs `geoal.cli.main` in-process (each case fails before Prefect starts); the store is a real
+sqlite MLflow store holding one earlier run."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from geoal import cli, runs, settings
+from geoal.config import load_config
+from geoal.tracking import Tracker
+
+
+@pytest.fixture
+def store(tmp_path, monkeypatch):
+    """A store with one earlier, finished run; the project's outputs redirected to tmp."""
+    uri = f"sqlite:///{tmp_path / 'store' / 'mlflow.db'}"
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
+    monkeypatch.setattr(settings, "OUTPUTS_DIR", tmp_path / "out")
+    tracker = Tracker("toy-quick", uri)
+    earlier = tracker.start_parent("earlier", {"a": 1})
+    tracker.log_metrics(earlier, {"m": 1.0})
+    tracker.end(earlier)
+    return tmp_path, tracker
+
+
+def _snapshot(tmp_path: Path, tracker: Tracker) -> dict:
+    runs_ = tracker.client.search_runs(
+        [e.experiment_id for e in tracker.client.search_experiments()])
+    files = {p.relative_to(tmp_path): hashlib.sha256(p.read_bytes()).hexdigest()
+             for p in sorted(tmp_path.rglob("*")) if p.is_file() and "store" not in p.parts}
+    return {"runs": sorted((r.info.run_id, r.info.status, r.info.end_time) for r in runs_),
+            "files": files}
+
+
+def _npz(tmp_path: Path, **overrides) -> str:
+    rng = np.random.default_rng(0)
+    arrays = {k: rng.normal(size=(n, 2)).astype(np.float32)
+              for k, n in (("train", 50), ("test", 20), ("pool", 40))} | overrides
+    path = tmp_path / "mine.npz"
+    np.savez(path, **arrays)
+    return str(path)
+
+
+def _fails(capsys, argv: list[str], needle: str) -> None:
+    code = cli.main(argv)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2
+    assert err and err[-1].startswith("geoal: error: ") and needle in err[-1], err
+    assert not any("Traceback" in line for line in err)
+
+
+def _garbage(tmp_path: Path) -> str:
+    path = tmp_path / "garbage.npz"
+    path.write_bytes(b"not a zip file at all")
+    return str(path)
+
+
+CASES = {
+    "unknown key": (lambda t: ["--set", "train.lrate=0.1"], "train.lrate: Extra inputs are not permitted"),
+    "wrong type": (lambda t: ["--set", "train.lr=fast"], "train.lr: Input should be a valid number"),
+    "k larger than the pool": (lambda t: ["--set", "acquisition.k=1000"],
+                               "need 3000 pool points, the pool has 2000"),
+    "K < 1": (lambda t: ["--set", "train.n_importance=0"],
+              "train.n_importance: Input should be greater than 0"),
+    "zero latent dimensions": (lambda t: ["--set", "acquisition.strategies=[mf]",
+                                              "--set", "model.z_dim=0"],
+                                   "model.z_dim: Input should be greater than 0"),
+    "missing data file": (lambda t: ["--set", f"data.path={t / 'nope.npz'}"], "no such data file"),
+    "unreadable data file": (lambda t: ["--set", f"data.path={_garbage(t)}"],
+                             "not a readable .npz file"),
+    "non-finite data": (lambda t: ["--set", "data.path=" + _npz(
+        t, pool=np.full((40, 2), np.nan, np.float32))], "has 40 rows with NaN or inf"),
+    "data dimension ≠ model": (lambda t: ["--set", "data.path=" + _npz(
+        t, **{k: np.zeros((n, 3), np.float32) for k, n in (("train", 50), ("test", 20), ("pool", 40))})],
+        "model.x_dim"),
+}
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_bad_input_fails_cleanly(store, capsys, case):
+    tmp_path, tracker = store
+    make_args, needle = CASES[case]
+    args = make_args(tmp_path)
+    before = _snapshot(tmp_path, tracker)
+    _fails(capsys, ["run", "configs/toy-quick.yaml", *args], needle)
+    assert _snapshot(tmp_path, tracker) == before
+    assert not settings.OUTPUTS_DIR.exists()
+
+
+def test_a_latent_dimension_the_flow_cannot_draw(store, capsys):
+    tmp_path, tracker = store
+    before = _snapshot(tmp_path, tracker)
+    _fails(capsys, ["run", "configs/pendulum-quick.yaml", "--set", "model.z_dim=3"],
+           "model.z_dim: the pendulum flow draws a 2-D latent map")
+    assert _snapshot(tmp_path, tracker) == before
+
+
+@pytest.mark.parametrize(("uri", "needle"), [
+    ("http://127.0.0.1:9", "no tracking server answers"),
+    ("sqlite:////proc/geoal/mlflow.db", "cannot write under /proc"),
+])
+def test_an_unusable_tracking_uri(store, capsys, monkeypatch, uri, needle):
+    tmp_path, tracker = store
+    before = _snapshot(tmp_path, tracker)
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
+    _fails(capsys, ["run", "configs/toy-quick.yaml"], needle)
+    assert _snapshot(tmp_path, tracker) == before
+    assert not settings.OUTPUTS_DIR.exists()
+
+
+def test_a_corrupt_checkpoint_of_the_run_to_continue(store, capsys):
+    """An unfinished run (as a crash leaves it) whose round-0 model is garbage: the rerun names
+    the file and stops; the run, its folder and the store stay as they were."""
+    tmp_path, tracker = store
+    cfg = load_config("configs/toy-quick.yaml")
+    parent = tracker.start_parent("crashed", {"a": 1})
+    run = runs.create(settings.OUTPUTS_DIR / cfg.name, runs.run_key(cfg), tracker.uri, parent)
+    bad = run.path / "seed-0" / "round-0"
+    bad.mkdir(parents=True)
+    (bad / "model.pt").write_bytes(b"\x00" * 100)
+    (bad / "metrics.json").write_text(json.dumps({"alpha": 1.0}))
+    run.release()  # the crashed process is gone
+    before = _snapshot(tmp_path, tracker)
+    _fails(capsys, ["run", "configs/toy-quick.yaml"], "seed-0/round-0/model.pt: corrupt checkpoint")
+    assert _snapshot(tmp_path, tracker) == before
+    assert tracker.client.get_run(parent).info.status == "RUNNING"
