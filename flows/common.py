@@ -21,7 +21,9 @@ log = logging.getLogger("geoal.flows")
 
 
 def setup(config: dict) -> ExperimentConfig:
-    """The validated config, with torch's thread count set once (the task's entry point)."""
+    """The validated config, with torch's thread count set once and geoal's progress lines on
+    (the task's entry point, also in a Dask worker process)."""
+    settings.configure_logging()
     cfg = config_from_dict(config)
     if cfg.torch_threads:
         torch.set_num_threads(cfg.torch_threads)
@@ -171,7 +173,8 @@ def lane_runner(cfg: ExperimentConfig, config: dict) -> Iterator[tuple[TaskRunne
                   "dashboard_address": ":0", "silence_logs": logging.WARNING}
         log.info("dask LocalCluster: %d workers × %d torch threads", workers, threads)
         with DaskTaskRunner(cluster_kwargs=kwargs) as runner:
-            yield runner, {**config, "torch_threads": threads}
+            yield runner, {**config, "torch_threads": threads,
+                           "train": {**config["train"], "progress_bar": False}}
     finally:
         if saved is None:
             os.environ.pop("PREFECT_API_URL", None)

@@ -26,6 +26,7 @@ import pandas as pd
 import torch
 from prefect import flow, task
 from prefect.cache_policies import NO_CACHE
+from prefect.futures import as_completed
 from prefect.task_runners import ThreadPoolTaskRunner
 
 from flows.common import backfill, close_run, lane_runner, open_run, setup
@@ -122,7 +123,12 @@ def pool_active_learning(config: dict, uri: str | None = None, outputs: str | No
                 "config": task_config, "strategy": s, "seed": seed, "round0": zero[seed],
                 "folder": str(out / f"{s}-seed{seed}"), "uri": tracker.uri,
                 "run_id": run.children[f"{s}-seed{seed}"]}) for s, seed in keys}
-            folders = {key: Path(f.result()) for key, f in futures.items()}
+            folders = {}
+            lane_of = {id(f): key for key, f in futures.items()}
+            for f in as_completed(list(futures.values())):  # progress over the lanes
+                key = lane_of[id(f)]
+                folders[key] = Path(f.result())
+                log.info("lane %s-seed%d done: %d/%d lanes", *key, len(folders), len(futures))
         table = _compare(cfg, dataset, tracker, parent, out, folders)
         ok = True
     finally:

@@ -4,6 +4,8 @@
                                                           run the flow the config names (a rerun
                                                           after a crash continues it)
     geoal demo CONFIG [--set a.b=value ...] [--out DIR]   train one toy model, write its figures
+    geoal server [--port 4200]                            a Prefect server (schedules need one)
+    geoal serve CONFIG (--cron EXPR | --interval S)       rerun a config on a schedule
     geoal compare [EXPERIMENT]                            strategies over all finished runs (MLflow)
     geoal ui [--port N]                                   MLflow UI on the project's store
 
@@ -31,7 +33,8 @@ from geoal.model import CalibrationError, CheckpointError
 from geoal.runs import RunError
 from geoal.tracking import TrackingError, check_store
 
-USER_ERRORS = (ConfigError, DataError, CheckpointError, CalibrationError, RunError, TrackingError)
+USER_ERRORS: tuple[type[Exception], ...] = (ConfigError, DataError, CheckpointError,
+                                            CalibrationError, RunError, TrackingError)
 log = logging.getLogger("geoal")
 
 
@@ -118,6 +121,68 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
+DEFAULT_PREFECT_API = "http://127.0.0.1:4200/api"
+"""Where ``geoal server`` serves the Prefect API, and where ``geoal serve`` looks for it."""
+
+
+class ServerError(ValueError):
+    """No Prefect server where one is needed; the message says how to start one."""
+
+
+def _server(args: argparse.Namespace) -> int:
+    """``prefect server start`` on 127.0.0.1 (``--host`` to serve other hosts), analytics off,
+    state under the project's PREFECT_HOME (set by `geoal.settings`)."""
+    print(f"Prefect server on http://{args.host}:{args.port} (state in {os.environ['PREFECT_HOME']}; "
+          f"Ctrl-C to stop). In another terminal: geoal serve CONFIG --interval SECONDS")
+    prefect = Path(sys.executable).with_name("prefect")
+    cmd = [str(prefect) if prefect.exists() else "prefect", "server", "start",
+           "--host", args.host, "--port", str(args.port), "--analytics-off"]
+    return subprocess.call(cmd)
+
+
+def _prefect_server(api: str, timeout: float = 5.0) -> None:
+    """Raise `ServerError` unless a Prefect server answers at ``api`` (``…/api``)."""
+    import urllib.request
+
+    try:
+        with urllib.request.urlopen(api.rstrip("/") + "/health", timeout=timeout):
+            pass
+    except (OSError, ValueError) as err:
+        raise ServerError(
+            f"no Prefect server answers at {api} ({getattr(err, 'reason', err)}); schedules need "
+            "a long-running server: start one with `geoal server` in another terminal (or set "
+            "PREFECT_API_URL to yours)") from None
+
+
+def _serve(args: argparse.Namespace) -> int:
+    """A Prefect deployment of the config's flow with the schedule, served until Ctrl-C. Each
+    scheduled run is a `geoal run` of the config: it continues an unfinished run of it, else
+    starts a new one."""
+    if (args.cron is None) == (args.interval is None):
+        raise ConfigError("serve: give exactly one schedule, --cron '0 3 * * *' or --interval SECONDS")
+    if args.interval is not None and args.interval <= 0:
+        raise ConfigError(f"serve: --interval must be a positive number of seconds, got {args.interval}")
+    cfg = load_config(args.config, [*args.set, *_runner_overrides(args)])
+    _check(cfg, fresh=True)  # an unfinished run's checkpoints are checked when a scheduled run starts
+    api = os.environ.get("PREFECT_API_URL") or DEFAULT_PREFECT_API
+    _prefect_server(api)
+    os.environ["PREFECT_API_URL"] = api  # before prefect reads its settings
+    if args.cron:
+        from prefect.schedules import Cron
+
+        try:
+            Cron(args.cron)
+        except ValueError as err:
+            raise ConfigError(f"serve: --cron '{args.cron}' is not a cron expression ({err})") from None
+    name = args.name or cfg.name
+    print(f"serving deployment '{_flow(cfg).name}/{name}' on {api}: "
+          f"{'cron ' + args.cron if args.cron else f'every {args.interval:g} s'} (Ctrl-C to stop); "
+          f"runs are logged to {settings.mlflow_tracking_uri()}", flush=True)
+    _flow(cfg).serve(name=name, parameters={"config": cfg.model_dump(mode="json")},
+                     cron=args.cron, interval=args.interval, print_starting_message=False)
+    return 0
+
+
 def _compare(args: argparse.Namespace) -> int:
     from geoal.tracking import Tracker
 
@@ -166,6 +231,12 @@ def _ui(args: argparse.Namespace) -> int:
     return subprocess.call(cmd)
 
 
+def _config_arguments(parser: argparse.ArgumentParser, example: str) -> None:
+    parser.add_argument("config", help="experiment YAML, e.g. configs/toy-quick.yaml")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help=f"override a config value, e.g. --set {example} (repeatable)")
+
+
 def _runner_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--runner", choices=("sequential", "dask"),
                         help="where the lanes run (default: the config's runner.kind)")
@@ -178,20 +249,28 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="geoal", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run", help="run the flow a config names (e.g. the toy comparison)")
-    run.add_argument("config", help="experiment YAML, e.g. configs/toy-quick.yaml")
-    run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                     help="override a config value, e.g. --set acquisition.k=5 (repeatable)")
+    _config_arguments(run, "acquisition.k=5")
     _runner_arguments(run)
     run.add_argument("--fresh", action="store_true",
                      help="start a new run even if an unfinished run of this config exists "
                           "(by default a rerun continues it)")
     run.set_defaults(func=_run)
     demo = sub.add_parser("demo", help="train the toy model and write its figures")
-    demo.add_argument("config", help="experiment YAML, e.g. configs/toy-quick.yaml")
-    demo.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                      help="override a config value, e.g. --set train.lr=1e-3 (repeatable)")
+    _config_arguments(demo, "train.lr=1e-3")
     demo.add_argument("--out", help="output folder (default: outputs/<config name>)")
     demo.set_defaults(func=_demo)
+    server = sub.add_parser("server", help="a Prefect server on 127.0.0.1 (needed by schedules)")
+    server.add_argument("--port", type=int, default=4200)
+    server.add_argument("--host", default="127.0.0.1",
+                        help="address to bind (0.0.0.0 for workers on other hosts)")
+    server.set_defaults(func=_server)
+    serve = sub.add_parser("serve", help="rerun a config on a schedule (a Prefect deployment)")
+    _config_arguments(serve, "acquisition.seeds=[0,1,2]")
+    serve.add_argument("--cron", help="cron schedule, e.g. '0 3 * * *' (03:00 every day, UTC)")
+    serve.add_argument("--interval", type=float, help="seconds between runs")
+    serve.add_argument("--name", help="deployment name (default: the config's name)")
+    _runner_arguments(serve)
+    serve.set_defaults(func=_serve)
     compare = sub.add_parser("compare", help="per-strategy table over every finished run of an "
                              "experiment, read from MLflow")
     compare.add_argument("experiment", nargs="?",
@@ -205,13 +284,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _logging() -> None:
     """geoal's progress lines on stderr; other libraries' INFO chatter stays off."""
-    handler = logging.StreamHandler()
-    handler.setFormatter(logging.Formatter("%(message)s"))
-    root = logging.getLogger("geoal")
-    root.addHandler(handler)
-    root.setLevel(logging.INFO)
-    root.propagate = False
-    logging.basicConfig(level=logging.WARNING, format="%(name)s: %(message)s")
+    settings.configure_logging()
     os.environ.setdefault("PREFECT_LOGGING_LEVEL", "WARNING")  # before prefect is imported
 
 
@@ -220,7 +293,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except USER_ERRORS as err:
+    except (*USER_ERRORS, ServerError) as err:
         print(f"geoal: error: {err}", file=sys.stderr)
         return 2
 

@@ -181,8 +181,9 @@ class TrainConfig(_Strict):
     """Retrainings from a derived seed when a training fails (see failure_mse_ratio)."""
     failure_mse_ratio: PositiveFloat = 0.5
     """A training whose reconstruction MSE exceeds this fraction of the data variance failed."""
-    progress_bar: bool = False
-    """Show Lightning's progress bar while training."""
+    progress_bar: bool | None = None
+    """Show Lightning's progress bar while training (None: when stderr is a terminal and
+    ``CI`` is not ``true``; off on Dask workers, whose bars would interleave)."""
 
 
 class CalibrationConfig(_Strict):

@@ -14,6 +14,7 @@ A variable the user has already set always wins (``os.environ.setdefault``).
 
 from __future__ import annotations
 
+import logging
 import os
 from pathlib import Path
 
@@ -32,6 +33,7 @@ _DEFAULTS = {
     "PREFECT_SERVER_ANALYTICS_ENABLED": "false",
     "PREFECT_HOME": str(PROJECT_ROOT / ".prefect"),
     "DASK_LOGGING__DISTRIBUTED": "warning",  # dask's per-worker INFO lines drown the progress
+    "MLFLOW_LOGGING_LEVEL": "WARNING",  # "Creating initial MLflow database tables..." etc.
 }
 
 
@@ -39,6 +41,20 @@ def apply_defaults() -> None:
     """Set the offline defaults in ``os.environ`` unless the user set them already."""
     for key, value in _DEFAULTS.items():
         os.environ.setdefault(key, value)
+
+
+def configure_logging() -> None:
+    """geoal's progress lines (logger ``geoal``, INFO) on stderr, once per process: the command
+    line's process and every Dask worker that runs a task (`flows.common.setup`)."""
+    geoal_log = logging.getLogger("geoal")
+    if geoal_log.handlers:
+        return
+    handler = logging.StreamHandler()
+    handler.setFormatter(logging.Formatter("%(message)s"))
+    geoal_log.addHandler(handler)
+    geoal_log.setLevel(logging.INFO)
+    geoal_log.propagate = False
+    logging.basicConfig(level=logging.WARNING, format="%(name)s: %(message)s")
 
 
 def mlflow_tracking_uri() -> str:

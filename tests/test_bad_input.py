@@ -49,12 +49,13 @@ def _npz(tmp_path: Path, **overrides) -> str:
     return str(path)
 
 
-def _fails(capsys, argv: list[str], needle: str) -> None:
+def _fails(capsys, argv: list[str], needle: str) -> str:
     code = cli.main(argv)
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2
     assert err and err[-1].startswith("geoal: error: ") and needle in err[-1], err
     assert not any("Traceback" in line for line in err)
+    return err[-1]
 
 
 def _garbage(tmp_path: Path) -> str:
@@ -132,3 +133,13 @@ def test_a_corrupt_checkpoint_of_the_run_to_continue(store, capsys):
     _fails(capsys, ["run", "configs/toy-quick.yaml"], "seed-0/round-0/model.pt: corrupt checkpoint")
     assert _snapshot(tmp_path, tracker) == before
     assert tracker.client.get_run(parent).info.status == "RUNNING"
+
+
+def test_serve_without_a_prefect_server_says_how_to_start_one(store, capsys, monkeypatch):
+    tmp_path, tracker = store
+    before = _snapshot(tmp_path, tracker)
+    monkeypatch.setenv("PREFECT_API_URL", "http://127.0.0.1:9/api")
+    line = _fails(capsys, ["serve", "configs/toy-quick.yaml", "--interval", "60"],
+                  "no Prefect server answers at http://127.0.0.1:9/api")
+    assert "start one with `geoal server`" in line
+    assert _snapshot(tmp_path, tracker) == before

@@ -13,11 +13,15 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 import yaml
 
+from geoal.config import StreamConfig
+from geoal.oracle import Demonstration, Oracle
 from geoal.tracking import Tracker
+from tests.conftest import tiny_config
 
 CONFIG = {
     "name": "resume",
@@ -125,3 +129,79 @@ def test_the_final_curves_equal_an_uninterrupted_run(crashed_and_resumed):
     cols = ["round", "strategy", "seed", "test_recon_error", "tau", "alpha", "n_train"]
     got, ref = (pd.read_csv(f / "rounds.csv")[cols] for f in (folder, ref_folder))
     pd.testing.assert_frame_equal(got, ref)
+
+
+# ----------------------------------------------------------------------------- the stream loop
+
+
+class LineOracle:
+    """A 2-D oracle on the toy data: anchors are two points, a demonstration is the noisy
+    straight line between them. Counts the demonstrations it is asked for."""
+
+    def __init__(self, ends: np.ndarray):
+        self.ends = ends.astype(np.float32)
+        self.calls = 0
+
+    def anchor_observations(self) -> np.ndarray:
+        return self.ends
+
+    def demonstrate(self, i: int, j: int, n_frames: int, seed: int) -> Demonstration:
+        self.calls += 1
+        rng = np.random.default_rng(seed)
+        t = np.linspace(0.0, 1.0, n_frames)[:, None]
+        x = (1 - t) * self.ends[i] + t * self.ends[j] + 0.02 * rng.normal(size=(n_frames, 2))
+        return Demonstration(x.astype(np.float32), t)
+
+    def measure(self, frames: np.ndarray) -> dict[str, float]:
+        return {"max_step": float(np.linalg.norm(np.diff(frames, axis=0), axis=1).max())}
+
+    def replay(self, demo: Demonstration) -> None:
+        pass
+
+
+Oracle.register(LineOracle)
+
+
+def test_the_stream_loop_continues_without_asking_for_a_demonstration_twice(toy_data, tmp_path,
+                                                                           monkeypatch):
+    """Crash after round 1's demonstrations reached demos.npz but before its rounds.csv row:
+    the rerun reuses them (the oracle is not asked again) and ends as the uninterrupted run."""
+    import geoal.stream as stream
+
+    cfg = tiny_config(warmup_steps=200, rbf_steps=100, max_retries=0).model_copy(update={
+        "stream": StreamConfig(rounds=3, demo_frames=30, frames=12, geodesic_points=32,
+                               geodesic_graph_latents=500, cyclic=False)})
+    x0 = toy_data.train
+    ends = x0[[np.argmin(x0[:, 0]), np.argmax(x0[:, 0])]]
+    reference = LineOracle(ends)
+    ref_rounds = stream.run_stream(cfg, x0, reference, tmp_path / "ref")
+    requested = [len(r.requested) for r in ref_rounds]
+    assert requested[0] and requested[1], f"the toy pair must exceed τ in rounds 0, 1: {requested}"
+
+    real_save = stream.save_model
+
+    def crash_in_round_1(model, path, meta=None):
+        if "round-1" in str(path):
+            raise RuntimeError("killed")
+        return real_save(model, path, meta)
+
+    monkeypatch.setattr(stream, "save_model", crash_in_round_1)
+    first = LineOracle(ends)
+    with pytest.raises(RuntimeError, match="killed"):
+        stream.run_stream(cfg, x0, first, tmp_path / "crash")
+    monkeypatch.setattr(stream, "save_model", real_save)
+    folder = tmp_path / "crash"
+    assert stream.read_demos(folder)["round"].max() == 1  # round 1's demonstrations were kept
+    round0 = (folder / "round-0" / "model.pt").stat().st_mtime_ns
+
+    second = LineOracle(ends)
+    stream.run_stream(cfg, x0, second, folder)
+    assert first.calls == requested[0] + requested[1]
+    assert second.calls == sum(requested[2:])  # nothing asked twice
+    assert (folder / "round-0" / "model.pt").stat().st_mtime_ns == round0
+    cols = ["round", "tau", "alpha", "n_train", "n_demonstrations", "requested"]
+    pd.testing.assert_frame_equal(pd.read_csv(folder / "rounds.csv")[cols],
+                                  pd.read_csv(tmp_path / "ref" / "rounds.csv")[cols])
+    got, ref = stream.read_demos(folder), stream.read_demos(tmp_path / "ref")
+    for key in ref:
+        np.testing.assert_array_equal(got[key], ref[key])

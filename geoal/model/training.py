@@ -20,12 +20,15 @@ from __future__ import annotations
 
 import copy
 import logging
+import os
+import sys
 import time
 import warnings
 from dataclasses import dataclass, field
 
 import lightning as L
 import torch
+from lightning.pytorch.callbacks import TQDMProgressBar
 from torch.utils.data import DataLoader, TensorDataset
 
 from geoal.config import ExperimentConfig, TrainConfig
@@ -93,6 +96,38 @@ class _History(L.Callback):
             )
 
 
+class _StepBar(TQDMProgressBar):
+    """Lightning's progress bar over a phase's optimiser steps (its default restarts every
+    epoch, and an epoch of these in-memory loaders is a few steps)."""
+
+    def __init__(self, phase: str):
+        super().__init__(refresh_rate=10, leave=False)
+        self.phase = phase
+
+    def on_train_epoch_start(self, trainer: L.Trainer, *_) -> None:
+        if trainer.current_epoch == 0:
+            self.train_progress_bar.reset(total=trainer.max_steps)
+            self.train_progress_bar.set_description(f"training ({self.phase})")
+
+    def on_train_batch_end(self, trainer: L.Trainer, pl_module, outputs, batch, batch_idx) -> None:
+        n = trainer.global_step
+        if self._should_update(n, self.train_progress_bar.total):
+            self.train_progress_bar.n = n
+            self.train_progress_bar.set_postfix(self.get_metrics(trainer, pl_module))
+            self.train_progress_bar.refresh()
+
+    def on_train_epoch_end(self, *_) -> None:
+        pass
+
+
+def show_progress(setting: bool | None) -> bool:
+    """The progress-bar setting resolved: None shows the bar when stderr is a terminal and the
+    ``CI`` environment variable is not ``true``."""
+    if setting is not None:
+        return setting
+    return sys.stderr.isatty() and os.environ.get("CI", "").lower() != "true"
+
+
 def _quiet_lightning() -> None:
     """Lightning prints hardware and tips banners for every Trainer; geoal builds many."""
     for name in ("lightning.pytorch", "lightning.fabric", "lightning"):
@@ -126,10 +161,11 @@ def _fit(
         logger=False,
         enable_checkpointing=False,
         enable_model_summary=False,
-        enable_progress_bar=cfg.progress_bar,
+        enable_progress_bar=show_progress(cfg.progress_bar),
         num_sanity_val_steps=0,
         deterministic=True,
-        callbacks=[_History(phase, history)],
+        callbacks=[_History(phase, history)]
+        + ([_StepBar(phase)] if show_progress(cfg.progress_bar) else []),
     )
     trainer.fit(IWAEModule(model, cfg, x_train, steps), loader)
 
