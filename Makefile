@@ -5,7 +5,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: venv demo pendulum panda test test-slow lint bench ui clean
+.PHONY: venv demo pendulum panda test test-slow lint bench ui server clean
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -38,9 +38,13 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_mf_grid.py
 	$(PY) benchmarks/bench_geodesic.py
 	$(PY) benchmarks/bench_pendulum_render.py
+	$(PY) benchmarks/bench_runners.py
 
 ui: $(STAMP)
 	$(PY) -m geoal.cli ui
+
+server: $(STAMP)
+	$(PY) -m geoal.cli server
 
 clean:
 	rm -rf $(VENV) outputs .pytest_cache

@@ -6,8 +6,10 @@ anything in geoal, so that:
 * telemetry is off (``DO_NOT_TRACK``, ``MLFLOW_DISABLE_TELEMETRY``,
   ``PREFECT_SERVER_ANALYTICS_ENABLED``; the string ``true``/``false`` as those tools expect);
 * Prefect keeps its state under the project (``PREFECT_HOME=<project>/.prefect``);
-* dask.distributed logs warnings only (``DASK_LOGGING__DISTRIBUTED``);
-* MLflow writes to ``sqlite:///<project>/mlruns/mlflow.db`` with artifacts under ``mlruns/``.
+* dask.distributed and MLflow log warnings only (``DASK_LOGGING__DISTRIBUTED``,
+  ``MLFLOW_LOGGING_LEVEL``);
+* MLflow writes to ``sqlite:///<project>/mlruns/mlflow.db`` with artifacts under ``mlruns/``;
+* the flows write under ``<project>/outputs`` (``GEOAL_OUTPUTS`` overrides, read at import).
 
 A variable the user has already set always wins (``os.environ.setdefault``).
 """
