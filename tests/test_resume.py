@@ -18,7 +18,7 @@ import pandas as pd
 import pytest
 import yaml
 
-from geoal.config import StreamConfig
+from geoal.config import AcquisitionConfig, StreamConfig
 from geoal.oracle import Demonstration, Oracle
 from geoal.tracking import Tracker
 from tests.conftest import tiny_config
@@ -205,3 +205,67 @@ def test_the_stream_loop_continues_without_asking_for_a_demonstration_twice(toy_
     got, ref = stream.read_demos(folder), stream.read_demos(tmp_path / "ref")
     for key in ref:
         np.testing.assert_array_equal(got[key], ref[key])
+
+
+# ----------------------------------------------------------------------------- a pool lane
+
+
+def test_a_lane_continues_a_round_whose_points_were_acquired(toy_data, tmp_path, monkeypatch):
+    """Crash after round 1's acquisitions reached acquired.csv but before its rounds.csv row:
+    the rerun neither retrains round 1 (its model is on disk) nor acquires its points again,
+    and the lane ends as the uninterrupted one."""
+    import geoal.pool as pool
+    from geoal.acquisition import get_strategy
+
+    cfg = tiny_config(warmup_steps=100, rbf_steps=100, max_retries=0).model_copy(update={
+        "acquisition": AcquisitionConfig(strategies=("mf",), seeds=(0,), k=5, rounds=3)})
+    zero = pool.fit_round(cfg, toy_data, [], 0)
+    strategy = get_strategy("mf", cfg.acquisition)
+    ref = pool.run_lane(cfg, toy_data, strategy, 0, zero, tmp_path / "ref")
+
+    real_append = pool._append
+
+    def crash(lane_dir, name, rows):
+        if name == "rounds.csv" and rows["round"].iloc[0] == 1:
+            raise RuntimeError("killed")
+        real_append(lane_dir, name, rows)
+
+    monkeypatch.setattr(pool, "_append", crash)
+    with pytest.raises(RuntimeError, match="killed"):
+        pool.run_lane(cfg, toy_data, strategy, 0, zero, tmp_path / "lane")
+    monkeypatch.setattr(pool, "_append", real_append)
+    assert pd.read_csv(tmp_path / "lane" / "acquired.csv")["round"].max() == 1
+
+    calls = {"fit": 0, "select": 0}
+    real_fit, real_select = pool.fit_round, type(strategy).select
+
+    def counting_fit(*args, **kwargs):
+        calls["fit"] += 1
+        return real_fit(*args, **kwargs)
+
+    def counting_select(self, *args, **kwargs):
+        calls["select"] += 1
+        return real_select(self, *args, **kwargs)
+
+    monkeypatch.setattr(pool, "fit_round", counting_fit)
+    monkeypatch.setattr(type(strategy), "select", counting_select)
+    got = pool.run_lane(cfg, toy_data, strategy, 0, zero, tmp_path / "lane")
+    assert calls == {"fit": 2, "select": 1}  # rounds 2 and 3 trained; round 2 acquired
+    cols = ["round", "test_recon_error", "tau", "alpha", "n_train"]
+    pd.testing.assert_frame_equal(got[cols], ref[cols])
+    pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "lane" / "acquired.csv"),
+                                  pd.read_csv(tmp_path / "ref" / "acquired.csv"))
+
+
+def test_a_lane_folder_of_another_lane_is_refused(toy_data, tmp_path):
+    import geoal.pool as pool
+    from geoal.acquisition import get_strategy
+    from geoal.model import CheckpointError
+
+    lane = tmp_path / "lane"
+    lane.mkdir()
+    pd.DataFrame([{"round": 0, "strategy": "random", "seed": 0, "test_recon_error": 1.0}]).to_csv(
+        lane / "rounds.csv", index=False)
+    cfg = tiny_config()
+    with pytest.raises(CheckpointError, match="belongs to another lane"):
+        pool.run_lane(cfg, toy_data, get_strategy("mf", cfg.acquisition), 0, None, lane)
