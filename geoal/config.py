@@ -442,7 +442,12 @@ def load_config(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -
 def check_stream_model(cfg: ExperimentConfig, kind: str, x_dim: int, x_reason: str) -> None:
     """What a stream flow (``cfg.flow``) rejects before anything starts: data of another kind,
     a model whose input dimension is not ``x_dim`` (``x_reason`` says why), a latent space that
-    is not 2-D (the flows draw latent maps). Raises `ConfigError`."""
+    is not 2-D (the flows draw latent maps), a Dask runner (nothing to spread: one loop whose
+    rounds each need the previous round's demonstrations). Raises `ConfigError`."""
+    if cfg.runner.kind != "sequential":
+        raise ConfigError(f"runner.kind: the {cfg.flow} flow is one loop whose rounds each need "
+                          "the previous round's demonstrations, so Dask has nothing to run in "
+                          "parallel; drop --runner dask (it spreads the pool flow's lanes)")
     if cfg.data.kind != kind:
         raise ConfigError(f"data.kind: the {cfg.flow} flow needs {kind} data, got '{cfg.data.kind}'")
     if cfg.model.x_dim != x_dim:

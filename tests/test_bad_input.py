@@ -96,11 +96,13 @@ def test_bad_input_fails_cleanly(store, capsys, case):
     assert not settings.OUTPUTS_DIR.exists()
 
 
-def test_a_latent_dimension_the_flow_cannot_draw(store, capsys):
+def test_a_stream_flow_rejects_a_latent_dimension_or_runner_it_cannot_use(store, capsys):
     tmp_path, tracker = store
     before = _snapshot(tmp_path, tracker)
     _fails(capsys, ["run", "configs/pendulum-quick.yaml", "--set", "model.z_dim=3"],
            "model.z_dim: the pendulum flow draws a 2-D latent map")
+    _fails(capsys, ["run", "configs/panda-quick.yaml", "--runner", "dask"],
+           "runner.kind: the panda flow is one loop")
     assert _snapshot(tmp_path, tracker) == before
 
 
