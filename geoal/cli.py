@@ -202,9 +202,10 @@ def _compare(args: argparse.Namespace) -> int:
         if rounds.empty:
             continue
         table = report.across_runs(rounds)
-        print(f"\n{name}: {rounds['parent_run_id'].nunique()} finished runs "
-              f"(final error, AUC = mean test reconstruction error over rounds; ratios to random "
-              f"paired by run and seed)\n")
+        print(f"\n{name}: {rounds['parent_run_id'].nunique()} finished runs, "
+              f"{rounds['config_digest'].nunique()} distinct configs (final error; AUC = mean "
+              "test reconstruction error over rounds; ratios to random paired by run and seed; "
+              "a rerun's copy of a lane counted once)\n")
         print(report.markdown(table[[c for c in cols if c in table]]))
         shown += 1
     if not shown:

@@ -95,14 +95,19 @@ def comparison(rounds: pd.DataFrame, baseline: str = "random") -> pd.DataFrame:
 
 
 def across_runs(rounds: pd.DataFrame, baseline: str = "random") -> pd.DataFrame:
-    """`comparison` over several flow runs: a lane is (parent run, seed), so ratios pair the
-    strategies of one seed within one run; adds ``runs`` (how many runs ran the strategy) and
-    names the lane count ``lanes``.
+    """`comparison` over several flow runs: a lane is (run, seed), so ratios pair the strategies
+    of one seed within one run. A rerun of the same config (same digest) repeats its lanes bit
+    for bit, so each (config digest, strategy, seed) lane counts once (the newest run's).
+    Adds ``runs`` (runs contributing lanes of the strategy) and names the lane count ``lanes``.
 
     Args:
-        rounds: `geoal.tracking.Tracker.lane_rounds` (a ``parent_run_id`` column added to the
-            rounds table).
+        rounds: `geoal.tracking.Tracker.lane_rounds` (the rounds table with ``parent_run_id``,
+            ``config_digest`` and ``start_time`` columns).
     """
+    lanes = rounds[["parent_run_id", "config_digest", "start_time", "strategy", "seed"]]
+    keep = (lanes.drop_duplicates().sort_values("start_time", ascending=False)
+            .drop_duplicates(["config_digest", "strategy", "seed"]))
+    rounds = rounds.merge(keep[["parent_run_id", "strategy", "seed"]])
     keyed = rounds.assign(seed=rounds["parent_run_id"].str[:8] + "/" + rounds["seed"].astype(str))
     table = comparison(keyed, baseline).rename(columns={"seeds": "lanes"})
     n_runs = rounds.groupby("strategy")["parent_run_id"].nunique()

@@ -211,7 +211,8 @@ class Tracker:
 
     def lane_rounds(self) -> pd.DataFrame:
         """Every finished pool run of the experiment as one table: a row per (parent run,
-        strategy, seed, round) of its lanes, with ``test_recon_error`` and the per-region errors
+        strategy, seed, round) of its lanes, with the parent's config digest and start time,
+        ``test_recon_error`` and the per-region errors
         (read back from the child runs' metric histories). Empty when there is none."""
         flt = "tags.`geoal.role` = 'parent' and attributes.status = 'FINISHED'"
         rows = []
@@ -226,6 +227,8 @@ class Tracker:
                 lane.insert(0, "seed", int(child.data.tags["seed"]))
                 lane.insert(0, "strategy", child.data.tags["strategy"])
                 lane.insert(0, "parent_run_id", parent.info.run_id)
+                lane.insert(1, "config_digest", parent.data.tags.get("config_digest", ""))
+                lane.insert(2, "start_time", parent.info.start_time)
                 rows.append(lane)
         return pd.concat(rows, ignore_index=True) if rows else pd.DataFrame()
 

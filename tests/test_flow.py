@@ -135,3 +135,23 @@ def test_pendulum_run_rejects_a_model_that_does_not_fit_before_any_run(tmp_path,
     last = proc.stderr.strip().splitlines()[-1]
     assert last.startswith("geoal: error: ") and needle in last
     assert not (tmp_path / "mlflow.db").exists()
+
+
+def test_compare_reads_every_finished_run_back_from_mlflow(flow_runs, capsys, monkeypatch):
+    """The two flow runs (toy data; the same arrays as a user's .npz — two configs) as one
+    table: lanes read back from the child runs equal each run's own comparison."""
+    from geoal import cli
+
+    cfg, tracker, first, second = flow_runs
+    rounds = tracker.lane_rounds()
+    assert set(rounds["parent_run_id"]) == {first["parent_run_id"], second["parent_run_id"]}
+    assert len(rounds) == 2 * len(STRATEGIES) * (cfg.acquisition.rounds + 1)
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", tracker.uri)
+    assert cli.main(["compare", cfg.name]) == 0
+    out = capsys.readouterr().out
+    assert "2 finished runs, 2 distinct configs" in out
+    row = next(line for line in out.splitlines() if line.startswith("| mf |"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    own = pd.DataFrame(first["comparison"]).set_index("strategy").loc["mf"]
+    assert cells[1:3] == ["2", "2"]  # runs, lanes
+    assert float(cells[3]) == pytest.approx(own["final_mean"], rel=1e-3)  # identical lanes

@@ -71,6 +71,22 @@ def test_paired_ratios_are_per_seed():
     assert "| mf |" in report.markdown(table.reset_index())
 
 
+def test_across_runs_pairs_within_a_run_and_counts_a_rerun_once():
+    """Run A (config a, seed 0), its rerun A' (same config: an identical copy) and run B
+    (config b, seed 0): A' is dropped, the ratios pair mf with random inside A and inside B."""
+    a = _rounds({("mf", 0): [1.0, 0.5], ("random", 0): [1.0, 1.0]})
+    b = _rounds({("mf", 0): [2.0, 2.0], ("random", 0): [1.0, 1.0]})
+    runs = [a.assign(parent_run_id="A" * 8, config_digest="a", start_time=1),
+            a.assign(parent_run_id="C" * 8, config_digest="a", start_time=3),  # the rerun
+            b.assign(parent_run_id="B" * 8, config_digest="b", start_time=2)]
+    table = report.across_runs(pd.concat(runs, ignore_index=True)).set_index("strategy")
+    assert table.loc["mf", "runs"] == 2 and table.loc["mf", "lanes"] == 2
+    assert table.loc["mf", "auc_ratio_random"] == pytest.approx(np.sqrt(0.75 * 2.0))
+    assert table.loc["mf", "wins_random"] == "1/2"
+    assert table.loc["mf", "final_mean"] == pytest.approx(1.25)
+    assert list(table.index) == ["random", "mf"]  # by AUC: random 1.0, mf 1.375
+
+
 def test_tracker_round_trips_runs_metrics_and_files(tmp_path):
     uri = f"sqlite:///{tmp_path / 'store' / 'mlflow.db'}"
     tr = Tracker("exp", uri)
