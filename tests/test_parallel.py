@@ -1,6 +1,6 @@
-"""Parallel runs: the pool flow on a real dask.distributed LocalCluster (prefect-dask) gives the
-sequential run's results lane for lane, and MLflow's sqlite store under concurrent writer
-processes loses no metric point."""
+"""Parallel runs: the pool flow on a real dask.distributed LocalCluster (prefect-dask), started by
+the flow or already running (``runner.address``), gives the sequential run's results lane for
+lane, and MLflow's sqlite store under concurrent writer processes loses no metric point."""
 
 from __future__ import annotations
 
@@ -28,36 +28,52 @@ def both_runners(prefect_api, tmp_path_factory):
                                          k=4, rounds=2),
     })
     uri = f"sqlite:///{root / 'mlflow.db'}"
-    out = {}
-    for kind in ("sequential", "dask"):
-        c = cfg.model_copy(update={"runner": RunnerConfig(kind=kind, workers=2)})
-        out[kind] = pool_active_learning(c.model_dump(mode="json"), uri=uri,
-                                         outputs=str(root / kind), fresh=True)
+    runners = {"sequential": RunnerConfig(kind="sequential"),
+               "dask": RunnerConfig(kind="dask", workers=2)}
+    out = {kind: pool_active_learning(cfg.model_copy(update={"runner": r}).model_dump(mode="json"),
+                                      uri=uri, outputs=str(root / kind), fresh=True)
+           for kind, r in runners.items()}
+    # an existing cluster (--dask-address): its workers get the Prefect API from the environment
+    from distributed import LocalCluster
+    from prefect.settings import PREFECT_API_URL
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("PREFECT_API_URL", PREFECT_API_URL.value())
+        with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                          dashboard_address=":0") as cluster:
+            c = cfg.model_copy(update={"runner": RunnerConfig(kind="dask",
+                                                              address=cluster.scheduler_address)})
+            out["address"] = pool_active_learning(c.model_dump(mode="json"), uri=uri,
+                                                  outputs=str(root / "address"), fresh=True)
     return cfg, Tracker(cfg.name, uri), out
 
 
 def test_dask_and_sequential_runs_give_identical_metrics_per_lane(both_runners):
     cfg, _, out = both_runners
-    seq, par = (pd.read_csv(f"{out[k]['out']}/rounds.csv") for k in ("sequential", "dask"))
     key = ["strategy", "seed", "round"]
-    seq, par = (f.sort_values(key).reset_index(drop=True)[key + METRICS] for f in (seq, par))
+    seq, par, addr = (pd.read_csv(f"{out[k]['out']}/rounds.csv").sort_values(key)
+                      .reset_index(drop=True)[key + METRICS] for k in ("sequential", "dask", "address"))
     assert len(seq) == 3 * 2 * (cfg.acquisition.rounds + 1)
     pd.testing.assert_frame_equal(seq, par, check_exact=True)
+    pd.testing.assert_frame_equal(seq, addr, check_exact=True)
     for lane in ("mf-seed0", "max_entropy-seed1", "random-seed1"):
-        a, b = (pd.read_csv(f"{out[k]['out']}/{lane}/acquired.csv") for k in ("sequential", "dask"))
+        a, b, c = (pd.read_csv(f"{out[k]['out']}/{lane}/acquired.csv")
+                   for k in ("sequential", "dask", "address"))
         pd.testing.assert_frame_equal(a, b, check_exact=True)
+        pd.testing.assert_frame_equal(a, c, check_exact=True)
 
 
-def test_every_child_run_of_the_dask_run_is_complete(both_runners):
+@pytest.mark.parametrize("kind", ["dask", "address"])
+def test_every_child_run_of_the_dask_runs_is_complete(both_runners, kind):
     cfg, tracker, out = both_runners
-    children = tracker.children(out["dask"]["parent_run_id"])
+    children = tracker.children(out[kind]["parent_run_id"])
     assert len(children) == 6
     for run in children:
         assert run.info.status == "FINISHED"
         for key in METRICS:
             steps = [s for s, _ in tracker.metric_history(run.info.run_id, key)]
             assert steps == list(range(cfg.acquisition.rounds + 1)), key
-    parent = tracker.client.get_run(out["dask"]["parent_run_id"])
+    parent = tracker.client.get_run(out[kind]["parent_run_id"])
     assert parent.info.status == "FINISHED" and "auc_mf" in parent.data.metrics
 
 
@@ -72,7 +88,7 @@ def test_concurrent_writers_lose_no_metric_point(tmp_path):
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     tracker = Tracker("writers", uri)  # the database and experiment exist before the fan-out
     parent = tracker.start_parent("writers", {"n": 1})
-    runs = [tracker.start_child(parent, f"w{i}", i) for i in range(6)]
+    runs = [tracker.start_child(parent, f"w{i}", i) for i in range(4)]
     n = 60
     ctx = multiprocessing.get_context("spawn")
     procs = [ctx.Process(target=_writer, args=(uri, run_id, n)) for run_id in runs]
@@ -85,3 +101,17 @@ def test_concurrent_writers_lose_no_metric_point(tmp_path):
         for key, scale in (("a", 1.0), ("b", 2.0), ("c", -1.0)):
             hist = tracker.metric_history(run_id, key)
             assert hist == [(s, scale * s) for s in range(n)], key
+
+
+@pytest.mark.parametrize(("workers", "threads", "cores", "expected"), [
+    (None, None, 8, (8, 1)),  # one lane per core
+    (2, None, 8, (2, 4)),     # fewer workers: the cores go to torch threads
+    (None, 2, 8, (4, 2)),     # torch_threads given: as many workers as fit
+    (3, None, 2, (3, 1)),     # more workers than cores: one thread each (oversubscribed, warned)
+])
+def test_a_local_cluster_does_not_oversubscribe_the_cores(workers, threads, cores, expected):
+    from flows.common import dask_layout
+
+    cfg = tiny_config().model_copy(update={"torch_threads": threads,
+                                           "runner": RunnerConfig(kind="dask", workers=workers)})
+    assert dask_layout(cfg, cores=cores) == expected

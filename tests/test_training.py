@@ -4,6 +4,7 @@ failed trainings are retried, and models round-trip through a file."""
 from __future__ import annotations
 
 import logging
+import sys
 
 import pytest
 import torch
@@ -66,3 +67,22 @@ def test_corrupt_model_file_is_a_clear_error(tmp_path):
         load_model(bad)
     with pytest.raises(CheckpointError, match="no such model file"):
         load_model(tmp_path / "missing.pt")
+
+
+def test_the_progress_bar_counts_a_phases_steps_and_follows_ci(toy_data, capsys, monkeypatch):
+    """Lightning's bar runs over the optimiser steps of each phase (not restarting every epoch
+    of the few-batch loader); auto mode shows it only in a terminal without CI=true."""
+    from geoal.model.training import show_progress
+
+    x = torch.as_tensor(toy_data.train[:600])  # 4 batches per epoch
+    train_iwae(tiny_config(warmup_steps=30, rbf_steps=20, progress_bar=True), x)
+    out = capsys.readouterr()
+    text = (out.out + out.err).replace("\r", "\n")
+    assert "training (warmup)" in text and "30/30" in text
+    assert "training (rbf)" in text and "20/20" in text
+    assert "Epoch" not in text
+    assert show_progress(True) and not show_progress(False)
+    monkeypatch.setenv("CI", "true")
+    assert not show_progress(None)  # CI=true: quiet whatever the terminal
+    monkeypatch.setenv("CI", "")
+    assert show_progress(None) == sys.stderr.isatty()
