@@ -100,6 +100,21 @@ def backfill(tracker: Tracker, run_id: str, rows: pd.DataFrame, logged: set[int]
                                          and isinstance(v, int | float)}, step=int(row["round"]))
 
 
+def finish_stream(tracker: Tracker, run_id: str, out: Path, logged: set[int]) -> pd.DataFrame:
+    """After the stream loop: log any round whose MLflow write was lost (`backfill`) and the
+    run's files (rounds.csv, trajectories.csv, demos.npz) on the parent run.
+
+    Returns:
+        rounds.csv as a frame.
+    """
+    rounds = pd.read_csv(out / "rounds.csv")
+    backfill(tracker, run_id, rounds, logged, skip=("round", "requested"))
+    for name in ("rounds.csv", "trajectories.csv", "demos.npz"):
+        if (out / name).exists():
+            tracker.log_file(run_id, out / name)
+    return rounds
+
+
 def stream_parent_run(cfg: ExperimentConfig, config: dict, flow_name: str, stream_task,
                       uri: str | None, outputs: str | None,
                       check: Callable[[ExperimentConfig], None], fresh: bool = False) -> dict:

@@ -18,13 +18,12 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 import torch
 from prefect import flow, task
 from prefect.cache_policies import NO_CACHE
 from prefect.task_runners import ThreadPoolTaskRunner
 
-from flows.common import backfill, setup, stream_parent_run
+from flows.common import finish_stream, setup, stream_parent_run
 from geoal import plots
 from geoal.config import ExperimentConfig
 from geoal.data.panda import (
@@ -80,8 +79,7 @@ def stream(config: dict, seed: int, folder: str, uri: str, run_id: str) -> str:
         plots.plt.close(fig)
 
     run_stream(cfg, x0, oracle, out, seed=seed, on_round=on_round)
-    rounds = pd.read_csv(out / "rounds.csv")
-    backfill(tracker, run_id, rounds, logged, skip=("round", "requested"))
+    rounds = finish_stream(tracker, run_id, out, logged)
     key = f"{pair_name(0, 1)}_frames"  # the one pair a → b; read back, as earlier rounds may
     paths = {r: oracle.scaling.to_q(np.load(out / f"round-{r}" / "trajectories.npz")[key])
              for r in (0, int(rounds["round"].max()))}  # have run in an interrupted flow run
@@ -104,9 +102,6 @@ def stream(config: dict, seed: int, folder: str, uri: str, run_id: str) -> str:
         fig.savefig(out / name, dpi=120)
         tracker.log_file(run_id, out / name)
         plots.plt.close(fig)
-    for name in ("rounds.csv", "trajectories.csv", "demos.npz"):
-        if (out / name).exists():
-            tracker.log_file(run_id, out / name)
     return folder
 
 

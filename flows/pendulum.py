@@ -17,13 +17,12 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 import torch
 from prefect import flow, task
 from prefect.cache_policies import NO_CACHE
 from prefect.task_runners import ThreadPoolTaskRunner
 
-from flows.common import backfill, setup, stream_parent_run
+from flows.common import finish_stream, setup, stream_parent_run
 from geoal import plots
 from geoal.config import ExperimentConfig
 from geoal.data.pendulum import PendulumImages, PendulumOracle, check_pendulum, make_pendulum
@@ -97,10 +96,7 @@ def stream(config: dict, seed: int, folder: str, uri: str, run_id: str) -> str:
 
     oracle = PendulumOracle(cfg.stream.anchors, cfg.data.pixel_noise)
     run_stream(cfg, data.images, oracle, out, seed=seed, on_round=on_round)
-    backfill(tracker, run_id, pd.read_csv(out / "rounds.csv"), logged, skip=("round", "requested"))
-    for name in ("rounds.csv", "trajectories.csv", "demos.npz"):
-        if (out / name).exists():
-            tracker.log_file(run_id, out / name)
+    finish_stream(tracker, run_id, out, logged)
     return folder
 
 

@@ -167,8 +167,7 @@ def check_checkpoints(folder: Path) -> None:
     for path in sorted(Path(folder).rglob("model.pt")):
         try:
             load_model(path)
-        except CheckpointError as err:
-            cause = str(err).split("(", 1)[-1].split(")", 1)[0] if "(" in str(err) else "unreadable"
+        except CheckpointError:
             raise CheckpointError(
-                f"{path}: corrupt checkpoint of the unfinished run to continue ({cause}); delete "
-                "the file to recompute that round, or rerun with --fresh to start a new run") from None
+                f"{path}: corrupt checkpoint of the unfinished run to continue; delete the file "
+                "to recompute that round, or rerun with --fresh to start a new run") from None

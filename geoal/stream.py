@@ -198,6 +198,12 @@ def run_stream(
     states: list[np.ndarray] = []
     tags: list[np.ndarray] = []  # (F, 3): round, pair, demo
     earlier: dict[tuple[int, int, int], Demonstration] = {}  # recorded, round not finished
+
+    def add(key: tuple[int, int, int], demo: Demonstration) -> None:  # (round, pair, demo)
+        obs.append(demo.observations.astype(np.float32))
+        states.append(demo.states.reshape(len(demo.observations), -1))
+        tags.append(np.tile(key, (len(demo.observations), 1)))
+
     if stored is not None:
         for key in sorted({tuple(t) for t in np.stack([stored["round"], stored["pair"],
                                                        stored["demo"]], 1).tolist()}):
@@ -205,15 +211,14 @@ def run_stream(
             demo = Demonstration(stored["observations"][sel], stored["states"][sel])
             oracle.replay(demo)
             if key[0] < start:
-                obs.append(demo.observations)
-                states.append(demo.states)
-                tags.append(np.tile(key, (int(sel.sum()), 1)))
+                add(key, demo)
             else:
                 earlier[key] = demo
     if start:
         log.info("rounds 0..%d done in an earlier run, continuing", start - 1)
-        if not str(round_rows[-1].get("requested", "") or "").strip() or start > scfg.rounds:
-            return []  # the earlier run had stopped: nothing requested, or the round limit
+        last = round_rows[-1].get("requested")
+        if start > scfg.rounds or not isinstance(last, str) or not last.strip():
+            return []  # the earlier run had stopped: the round limit, or nothing requested
     rounds: list[StreamRound] = []
     for r in range(start, scfg.rounds + 1):
         x = np.concatenate([x0, *obs]) if obs else x0
@@ -229,16 +234,11 @@ def run_stream(
                 if demo is None:
                     demo = oracle.demonstrate(i, j, scfg.demo_frames,
                                               derive_seed(seed, "demo", r, k, d))
-                obs.append(demo.observations.astype(np.float32))
-                states.append(demo.states.reshape(len(demo.observations), -1))
-                tags.append(np.tile([r, k, d], (len(demo.observations), 1)))
+                add((r, k, d), demo)
         for key in [key for key in earlier if key[0] == r]:  # not requested again: kept anyway
             log.warning("round %d: a demonstration recorded before the crash (pair %d, demo %d) "
                         "was not requested again; kept", *key)
-            demo = earlier.pop(key)
-            obs.append(demo.observations.astype(np.float32))
-            states.append(demo.states.reshape(len(demo.observations), -1))
-            tags.append(np.tile(key, (len(demo.observations), 1)))
+            add(key, earlier.pop(key))
         n_demos = len(tags)  # one entry per demonstration
         record = StreamRound(r, fitted, trajs, [names[k] for k in requested], n_demos)
         _persist(folder, record, obs, states, tags, rows, round_rows)

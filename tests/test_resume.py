@@ -205,6 +205,8 @@ def test_the_stream_loop_continues_without_asking_for_a_demonstration_twice(toy_
     got, ref = stream.read_demos(folder), stream.read_demos(tmp_path / "ref")
     for key in ref:
         np.testing.assert_array_equal(got[key], ref[key])
+    third = LineOracle(ends)  # a finished folder: nothing left to do, nothing asked
+    assert stream.run_stream(cfg, x0, third, folder) == [] and third.calls == 0
 
 
 # ----------------------------------------------------------------------------- a pool lane
@@ -269,3 +271,16 @@ def test_a_lane_folder_of_another_lane_is_refused(toy_data, tmp_path):
     cfg = tiny_config()
     with pytest.raises(CheckpointError, match="belongs to another lane"):
         pool.run_lane(cfg, toy_data, get_strategy("mf", cfg.acquisition), 0, None, lane)
+
+
+def test_a_stream_that_had_stopped_is_not_continued(toy_data, tmp_path):
+    """rounds.csv whose last round requested nothing (an empty cell, NaN once read back): the
+    loop had ended before its round limit; a rerun trains nothing and asks nothing."""
+    import geoal.stream as stream
+
+    pd.DataFrame([{"round": 0, "tau": 1.0, "requested": "A1A2"},
+                  {"round": 1, "tau": 1.0, "requested": ""}]).to_csv(tmp_path / "rounds.csv",
+                                                                     index=False)
+    cfg = tiny_config().model_copy(update={"stream": StreamConfig(rounds=5, cyclic=False)})
+    oracle = LineOracle(toy_data.train[:2])
+    assert stream.run_stream(cfg, toy_data.train, oracle, tmp_path) == [] and oracle.calls == 0
