@@ -13,6 +13,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
+from matplotlib.ticker import MaxNLocator  # noqa: E402
 
 
 def reconstructions(
@@ -237,6 +238,7 @@ def error_curves(
             ax.plot(rounds, mean, "-o", ms=3, color=color, label=f"{strategy} (n={len(err)})")
             ax.fill_between(rounds, mean - std, mean + std, color=color, alpha=0.2, lw=0)
         ax.set(xlabel="round", ylabel="MSE", title=name, yscale="log")
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))  # rounds are whole numbers
         ax.grid(alpha=0.3)
     axes[0][0].legend(fontsize=8)
     fig.suptitle(title)
