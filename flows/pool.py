@@ -129,12 +129,25 @@ def pool_active_learning(config: dict, uri: str | None = None, outputs: str | No
                 key = lane_of[id(f)]
                 folders[key] = Path(f.result())
                 log.info("lane %s-seed%d done: %d/%d lanes", *key, len(folders), len(futures))
-        table = _compare(cfg, dataset, tracker, parent, out, folders)
+        records = comparison.submit(config, str(out), tracker.uri, parent,
+                                    {f"{k[0]}-seed{k[1]}": str(f) for k, f in folders.items()}).result()
         ok = True
     finally:
         close_run(tracker, run, ok)
     return {"parent_run_id": parent, "experiment_id": tracker.experiment_id, "out": str(out),
-            "resumed": run.resumed, "comparison": table.to_dict(orient="records")}
+            "resumed": run.resumed, "comparison": records}
+
+
+@task(cache_policy=NO_CACHE, task_run_name="comparison")
+def comparison(config: dict, folder: str, uri: str, parent: str, lanes: dict[str, str]) -> list[dict]:
+    """Tables, figures and metrics of the comparison, on the parent run; the comparison table's
+    records. A task, not flow code: torch work in the flow's main thread would slow every later
+    task thread's training 3–4× (two OpenMP teams on the same cores; measured)."""
+    cfg = setup(config)
+    folders = {(key.rsplit("-seed", 1)[0], int(key.rsplit("-seed", 1)[1])): Path(f)
+               for key, f in lanes.items()}
+    table = _compare(cfg, load_dataset(cfg), Tracker(cfg.name, uri), parent, Path(folder), folders)
+    return table.to_dict(orient="records")
 
 
 def _compare(cfg: ExperimentConfig, dataset, tracker: Tracker, parent: str, out: Path,

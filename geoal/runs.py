@@ -28,7 +28,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from geoal.config import ExperimentConfig
-from geoal.model import CheckpointError, load_model
+from geoal.model import CheckpointError
+from geoal.model.iwae import read_checkpoint
 
 RUN_FILE = "run.json"
 LOCK_FILE = ".lock"
@@ -159,14 +160,16 @@ class RunError(ValueError):
 
 
 def check_checkpoints(folder: Path) -> None:
-    """Every model file an unfinished run left loads, checked before anything resumes.
+    """Every model file an unfinished run left reads back (`read_checkpoint`), checked before
+    anything resumes. No torch kernel runs here: torch work in the flow's main thread would make
+    the task threads' training 3–4× slower (measured; see `flows.common`).
 
     Raises:
         CheckpointError: naming the file and the fix (delete it to recompute it, or --fresh).
     """
     for path in sorted(Path(folder).rglob("model.pt")):
         try:
-            load_model(path)
+            read_checkpoint(path)
         except CheckpointError:
             raise CheckpointError(
                 f"{path}: corrupt checkpoint of the unfinished run to continue; delete the file "

@@ -163,6 +163,29 @@ def save_model(model: IWAE, path: str | Path, meta: dict | None = None) -> Path:
     return path
 
 
+def read_checkpoint(path: str | Path) -> dict:
+    """The contents of a file written by `save_model`, checked for its parts, without building
+    the model (no torch kernels run: safe to call in a thread that does no other torch work).
+
+    Raises:
+        CheckpointError: missing or corrupt file.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such model file")
+    try:
+        blob = torch.load(path, weights_only=True, map_location="cpu")
+        ModelConfig.model_validate(blob["model_config"])
+        if not isinstance(blob["state_dict"], dict) or "variance" not in blob:
+            raise TypeError("state_dict / variance")
+    except Exception as err:  # noqa: BLE001 — any failure here means the same thing to the user
+        raise CheckpointError(
+            f"{path}: not a readable geoal model ({err.__class__.__name__}); "
+            "delete it and retrain, or point to another file"
+        ) from None
+    return blob
+
+
 def load_model(path: str | Path) -> tuple[IWAE, dict]:
     """Read a model written by `save_model` (``torch.load(weights_only=True)``).
 
@@ -172,15 +195,12 @@ def load_model(path: str | Path) -> tuple[IWAE, dict]:
     Raises:
         CheckpointError: missing, corrupt or incompatible file.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"{path}: no such model file")
+    blob = read_checkpoint(path)
     try:
-        blob = torch.load(path, weights_only=True, map_location="cpu")
         model = IWAE(ModelConfig.model_validate(blob["model_config"]))
         model.load_state_dict(blob["state_dict"])
         model.variance = blob["variance"]
-    except Exception as err:  # noqa: BLE001 — any failure here means the same thing to the user
+    except Exception as err:  # noqa: BLE001 — an architecture that does not fit its weights
         raise CheckpointError(
             f"{path}: not a readable geoal model ({err.__class__.__name__}); "
             "delete it and retrain, or point to another file"
