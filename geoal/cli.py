@@ -184,21 +184,17 @@ def _serve(args: argparse.Namespace) -> int:
 
 
 def _compare(args: argparse.Namespace) -> int:
-    from geoal.tracking import Tracker
+    from geoal.tracking import Tracker, experiment_names
 
     uri = settings.mlflow_tracking_uri()
     check_store(uri)
-    if args.experiment:
-        names = [args.experiment]
-    else:
-        from mlflow.tracking import MlflowClient
-
-        names = [e.name for e in MlflowClient(uri).search_experiments() if e.name != "Default"]
+    existing = experiment_names(uri)
+    names = [args.experiment] if args.experiment else existing
     shown = 0
     cols = ["strategy", "runs", "lanes", "final_mean", "final_std", "auc_mean", "auc_std",
             "auc_ratio_random", "final_ratio_random", "wins_random"]
     for name in names:
-        rounds = Tracker(name, uri).lane_rounds() if _has_experiment(uri, name) else pd.DataFrame()
+        rounds = Tracker(name, uri).lane_rounds() if name in existing else pd.DataFrame()
         if rounds.empty:
             continue
         table = report.across_runs(rounds)
@@ -213,12 +209,6 @@ def _compare(args: argparse.Namespace) -> int:
         raise ConfigError(f"no finished pool-based runs in {where} of {uri}; run one "
                           "(geoal run configs/toy-quick.yaml) or name another experiment")
     return 0
-
-
-def _has_experiment(uri: str, name: str) -> bool:
-    from mlflow.tracking import MlflowClient
-
-    return MlflowClient(uri).get_experiment_by_name(name) is not None
 
 
 def _ui(args: argparse.Namespace) -> int:

@@ -90,6 +90,12 @@ def check_store(uri: str, timeout: float = 5.0) -> None:
                 "point MLFLOW_TRACKING_URI at a writable sqlite:///…/mlflow.db") from None
 
 
+def experiment_names(uri: str) -> list[str]:
+    """The experiments of a store (MLflow's empty "Default" left out), without creating any."""
+    return [e.name for e in MlflowClient(tracking_uri=uri).search_experiments()
+            if e.name != "Default"]
+
+
 def artifact_root(uri: str) -> str | None:
     """Artifact root for new experiments: beside a sqlite store (``<db folder>/artifacts``);
     None (the server's choice) for other stores."""
