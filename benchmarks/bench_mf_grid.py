@@ -15,7 +15,6 @@ from torch.autograd.functional import jacobian as autograd_jacobian
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import best_of, toy_model  # noqa: E402
 
-from geoal.demo import latent_grid  # noqa: E402
 from geoal.geometry import half_logdet_of_jacobian, jacobian, log_magnification_factor  # noqa: E402
 
 
@@ -28,7 +27,10 @@ def main() -> None:
     torch.set_num_threads(2)
     model, z_train = toy_model()
     f = model.embedding
-    _, _, grid = latent_grid(z_train, n=200)  # (40000, 2)
+    lo, hi = z_train.min(0).values, z_train.max(0).values
+    gy, gx = torch.meshgrid(torch.linspace(lo[1], hi[1], 200), torch.linspace(lo[0], hi[0], 200),
+                            indexing="ij")
+    grid = torch.stack([gx.flatten(), gy.flatten()], 1)  # (40000, 2), the figures' grid size
     n, d = grid.shape
 
     with torch.no_grad():

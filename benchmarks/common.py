@@ -9,7 +9,7 @@ import torch
 from geoal import settings
 from geoal.config import load_config
 from geoal.data import make_toy
-from geoal.model import calibrate_alpha, load_model, save_model, train_iwae
+from geoal.model import calibrate_alpha, load_model, save_model, train_iwae, with_alpha
 
 CACHE = settings.OUTPUTS_DIR / "bench" / "toy-model.pt"
 
@@ -23,7 +23,7 @@ def toy_model():
         model, _ = load_model(CACHE)
     else:
         model = train_iwae(cfg, x).model
-        calibrate_alpha(model, model.encoder_means(x), cfg.calibration)
+        model = with_alpha(model, calibrate_alpha(model, model.encoder_means(x), cfg.calibration).alpha)
         save_model(model, CACHE)
     for p in model.parameters():
         p.requires_grad_(False)

@@ -2,7 +2,6 @@
 # steps, at most 2 retrainings.
 name: panda-quick
 seed: 0
-flow: panda
 torch_threads: 2
 data:
   kind: panda

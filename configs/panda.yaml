@@ -6,7 +6,6 @@
 # softplus mean and RBF variance, lr 5e-4, K = 15, batch 150. Step counts are not in the paper.
 name: panda
 seed: 0
-flow: panda
 torch_threads: 2
 data:
   kind: panda

@@ -3,12 +3,12 @@
 # at most 2 retrainings. Everything else as configs/pendulum.yaml (see its notes).
 name: pendulum-quick
 seed: 0
-flow: pendulum
 torch_threads: 2
 data:
   kind: pendulum
   n_images: 15000
   pixel_noise: 0.05
+  anchors: [40, 120, 200, 280]   # A1…A4 in degrees (paper)
 model:
   x_dim: 256
   z_dim: 2
@@ -30,6 +30,5 @@ train:
   rbf_steps: 500
   centre_refresh_every: 500
 stream:
-  anchors: [40, 120, 200, 280]
   rounds: 2
   demo_frames: 100

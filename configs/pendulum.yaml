@@ -14,12 +14,12 @@
 #                            latent cloud, and the gaps between folds look like data)
 name: pendulum
 seed: 0
-flow: pendulum
 torch_threads: 2
 data:
   kind: pendulum
   n_images: 15000
   pixel_noise: 0.05
+  anchors: [40, 120, 200, 280]   # A1…A4 in degrees (paper)
 model:
   x_dim: 256
   z_dim: 2
@@ -41,6 +41,5 @@ train:
   rbf_steps: 2000
   centre_refresh_every: 500
 stream:
-  anchors: [40, 120, 200, 280]
   rounds: 3
   demo_frames: 100

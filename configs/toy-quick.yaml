@@ -2,7 +2,6 @@
 # architecture and k = 10, three strategies (the paper's), two seeds, three rounds, fewer steps.
 name: toy-quick
 seed: 0
-flow: pool
 torch_threads: 2
 data:
   kind: toy

@@ -3,7 +3,6 @@
 # `geoal run configs/toy.yaml` — about an hour on 2 CPU cores (README, "Report").
 name: toy
 seed: 0
-flow: pool
 torch_threads: 2
 data:
   kind: toy

@@ -1,5 +1,8 @@
-"""Prefect flows: thin wiring of geoal functions into tasks.
+"""Prefect flows: thin wiring of geoal's loops into tasks, MLflow runs and run folders.
 
-The pool-based active-learning flow on the toy data arrives with issue 4; until then the
-demo (`geoal demo`, `geoal/demo.py`) runs the model and geometry end to end without Prefect.
+    flows.pool     pool_active_learning    every pool experiment (toy, npz, plugins)
+    flows.stream   stream_active_learning  every stream experiment (pendulum, panda, plugins)
+    flows.common   run folders and MLflow runs, figures, task runners, the flows' results
+
+`geoal run` picks the flow from the experiment's loop. Map: docs/ARCHITECTURE.md.
 """

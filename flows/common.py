@@ -1,12 +1,14 @@
-"""Wiring shared by the flows: the config at a task's entry, the run folder and MLflow runs
-around a flow (new or continued after a crash), and the task runner of the lanes."""
+"""Wiring shared by the flows: a task's entry (threads, logging), the run folder and MLflow runs
+around a flow (new, or continued after a crash), figures to disk and MLflow, the lanes' task
+runner, and the flows' typed results."""
 
 from __future__ import annotations
 
 import contextlib
 import logging
 import os
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import pandas as pd
@@ -14,31 +16,56 @@ import torch
 from prefect.task_runners import TaskRunner, ThreadPoolTaskRunner
 
 from geoal import runs, settings
-from geoal.config import ExperimentConfig, config_from_dict
+from geoal.config import ExperimentConfig
+from geoal.store import save_figures
 from geoal.tracking import Tracker, check_store
 
 log = logging.getLogger("geoal.flows")
 
 
-def setup(config: dict) -> ExperimentConfig:
-    """The validated config, with torch's thread count set once and geoal's progress lines on
-    (the task's entry point, also in a Dask worker process)."""
+def setup(cfg: ExperimentConfig) -> ExperimentConfig:
+    """A task's entry point (also in a Dask worker process): torch's thread count set once and
+    geoal's progress lines on. Returns ``cfg``."""
     settings.configure_logging()
-    cfg = config_from_dict(config)
     if cfg.torch_threads:
         torch.set_num_threads(cfg.torch_threads)
     return cfg
 
 
+@dataclass(frozen=True)
+class RunResult:
+    """What a flow returns: where its run lives, and its summary table."""
+
+    parent_run_id: str
+    """The MLflow parent run."""
+    experiment_id: str
+    """The MLflow experiment (named after the config)."""
+    out: str
+    """The run's folder under outputs/."""
+    resumed: bool
+    """True when the flow continued an unfinished run."""
+    tables: Mapping[str, list[dict]] = field(default_factory=dict)
+    """The run's tables as records: ``comparison`` (pool); ``rounds``, ``trajectories`` (stream)."""
+    summary: str = ""
+    """Which table the command line prints."""
+    columns: tuple[str, ...] = ()
+    """Its columns, in order (those present)."""
+
+    def table(self, name: str | None = None) -> pd.DataFrame:
+        """A table as a frame (default: the summary table, its columns)."""
+        frame = pd.DataFrame(self.tables[name or self.summary])
+        return frame if name else frame[[c for c in self.columns if c in frame]]
+
+
 # ----------------------------------------------------------------------------- runs
 
 
-def open_run(cfg: ExperimentConfig, config: dict, flow_name: str, uri: str | None,
-             outputs: str | None, lanes: Sequence[tuple[str, int]] = (),
-             fresh: bool = False) -> tuple[Tracker, runs.RunFolder]:
+def open_run(cfg: ExperimentConfig, flow_name: str, uri: str | None, outputs: str | None,
+             children: Mapping[str, Mapping[str, object]] | None = None, fresh: bool = False
+             ) -> tuple[Tracker, runs.RunFolder]:
     """The flow run's folder and MLflow runs: the newest unfinished run of the same config
     (`geoal.runs.run_key`) and store, continued, or else a new parent run with one child run
-    per (strategy, seed) lane, all created before any task starts.
+    per entry of ``children`` (name → tags), all created before any task starts.
 
     Args:
         fresh: start a new run even if an unfinished one exists.
@@ -69,11 +96,12 @@ def open_run(cfg: ExperimentConfig, config: dict, flow_name: str, uri: str | Non
             tracker.reopen(run_id)
         log.info("continuing the unfinished parent run %s in %s", run.parent_run_id, run.path)
         return tracker, run
+    config = cfg.model_dump(mode="json")
     parent = tracker.start_parent(f"{cfg.name}-{cfg.digest()}", config,
                                   tags={"config_digest": cfg.digest(), "run_key": key,
-                                        "flow": flow_name})
-    children = {f"{s}-seed{seed}": tracker.start_child(parent, s, seed) for s, seed in lanes}
-    return tracker, runs.create(root, key, tracker.uri, parent, children)
+                                        "flow": flow_name, "experiment": cfg.data.kind})
+    ids = {name: tracker.start_child(parent, name, tags) for name, tags in (children or {}).items()}
+    return tracker, runs.create(root, key, tracker.uri, parent, ids)
 
 
 def close_run(tracker: Tracker, run: runs.RunFolder, ok: bool) -> None:
@@ -91,7 +119,7 @@ def close_run(tracker: Tracker, run: runs.RunFolder, ok: bool) -> None:
 
 
 def backfill(tracker: Tracker, run_id: str, rows: pd.DataFrame, logged: set[int],
-             skip: Sequence[str] = ("round", "strategy", "seed")) -> None:
+             skip: Sequence[str] = ("round", "strategy", "seed", "requested")) -> None:
     """Log the rounds of ``rows`` (one per round) whose step is not in ``logged``: a crash
     between a round's files and its MLflow write must not leave a hole in the curves."""
     for row in rows.to_dict(orient="records"):
@@ -100,46 +128,12 @@ def backfill(tracker: Tracker, run_id: str, rows: pd.DataFrame, logged: set[int]
                                          and isinstance(v, int | float)}, step=int(row["round"]))
 
 
-def finish_stream(tracker: Tracker, run_id: str, out: Path, logged: set[int]) -> pd.DataFrame:
-    """After the stream loop: log any round whose MLflow write was lost (`backfill`) and the
-    run's files (rounds.csv, trajectories.csv, demos.npz) on the parent run.
-
-    Returns:
-        rounds.csv as a frame.
-    """
-    rounds = pd.read_csv(out / "rounds.csv")
-    backfill(tracker, run_id, rounds, logged, skip=("round", "requested"))
-    for name in ("rounds.csv", "trajectories.csv", "demos.npz"):
-        if (out / name).exists():
-            tracker.log_file(run_id, out / name)
-    return rounds
-
-
-def stream_parent_run(cfg: ExperimentConfig, config: dict, flow_name: str, stream_task,
-                      uri: str | None, outputs: str | None,
-                      check: Callable[[ExperimentConfig], None], fresh: bool = False) -> dict:
-    """Check the config, open (or continue) the parent run, run ``stream_task(config, seed,
-    folder, uri, run_id)`` and close the run (FAILED if it raised).
-
-    Returns:
-        parent_run_id, experiment_id, out (the output folder), resumed, and the records of
-        rounds.csv and trajectories.csv.
-    """
-    check(cfg)
-    tracker, run = open_run(cfg, config, flow_name, uri, outputs, fresh=fresh)
-    log.info("parent run %s: up to %d retrainings → %s", run.parent_run_id, cfg.stream.rounds,
-             run.path)
-    ok = False
-    try:
-        folder = Path(stream_task.submit(config, cfg.seed, str(run.path), tracker.uri,
-                                         run.parent_run_id).result())
-        tables = {name: pd.read_csv(folder / f"{name}.csv").to_dict(orient="records")
-                  for name in ("rounds", "trajectories")}
-        ok = True
-    finally:
-        close_run(tracker, run, ok)
-    return {"parent_run_id": run.parent_run_id, "experiment_id": tracker.experiment_id,
-            "out": str(run.path), "resumed": run.resumed, **tables}
+def publish(tracker: Tracker, run_id: str, figures: Mapping[str, object], folder: Path,
+            artifact_path: str | None = None) -> None:
+    """The one way figures leave a flow: saved as PNGs in ``folder`` (the run's files), then
+    logged to the MLflow run under ``artifact_path``."""
+    for path in save_figures(folder, figures):
+        tracker.log_file(run_id, path, artifact_path)
 
 
 # ----------------------------------------------------------------------------- task runners
@@ -159,24 +153,25 @@ def dask_layout(cfg: ExperimentConfig, cores: int | None = None) -> tuple[int, i
 
 
 @contextlib.contextmanager
-def lane_runner(cfg: ExperimentConfig, config: dict) -> Iterator[tuple[TaskRunner, dict]]:
-    """A started task runner for the lanes and the config dict their tasks get.
+def lane_runner(cfg: ExperimentConfig) -> Iterator[tuple[TaskRunner, ExperimentConfig]]:
+    """A started task runner for the lanes and the config their tasks get.
 
     ``sequential``: one lane at a time in this process. ``dask``: prefect-dask on a LocalCluster
-    (one lane per worker process at a time — training seeds torch's global RNG; the workers' torch
-    threads go into the tasks' config) or on the cluster at ``runner.address``. A LocalCluster's
-    workers report to this flow's Prefect API (also the temporary one).
+    (one lane per worker process at a time — training seeds torch's global RNG; the workers'
+    torch threads go into the tasks' config, their progress bars off) or on the cluster at
+    ``runner.address``. A LocalCluster's workers report to this flow's Prefect API (also the
+    temporary one).
     """
     if cfg.runner.kind == "sequential":
         with ThreadPoolTaskRunner(max_workers=1) as runner:
-            yield runner, config
+            yield runner, cfg
         return
     from prefect import get_client
     from prefect_dask import DaskTaskRunner
 
     if cfg.runner.address:
         with DaskTaskRunner(address=cfg.runner.address) as runner:
-            yield runner, config
+            yield runner, cfg
         return
     workers, threads = dask_layout(cfg)
     with get_client(sync_client=True) as client:
@@ -187,9 +182,10 @@ def lane_runner(cfg: ExperimentConfig, config: dict) -> Iterator[tuple[TaskRunne
         kwargs = {"n_workers": workers, "threads_per_worker": 1, "processes": True,
                   "dashboard_address": ":0", "silence_logs": logging.WARNING}
         log.info("dask LocalCluster: %d workers × %d torch threads", workers, threads)
+        task_cfg = cfg.model_copy(update={
+            "torch_threads": threads, "train": cfg.train.model_copy(update={"progress_bar": False})})
         with DaskTaskRunner(cluster_kwargs=kwargs) as runner:
-            yield runner, {**config, "torch_threads": threads,
-                           "train": {**config["train"], "progress_bar": False}}
+            yield runner, task_cfg
     finally:
         if saved is None:
             os.environ.pop("PREFECT_API_URL", None)

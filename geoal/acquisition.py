@@ -5,6 +5,8 @@ A strategy scores pool points — higher means "acquire first" — through the e
 z = m(x); a round takes the top k. Strategies are looked up by name in `STRATEGIES`; a user adds
 one by subclassing `Strategy` and either decorating it with ``@register("name")`` in a module
 the run imports, or naming it in the config as ``module:ClassName`` (no change to the flow).
+A strategy's own parameters are its nested ``Params`` model, given in the config beside its
+name (``{name: mf_diverse, radius: 0.2}``) and validated before the run starts.
 
 The model is duck-typed (anything with ``encoder_means``, ``embedding``, ``decoder_std`` and
 ``bound``, as `geoal.model.IWAE`), so this module imports torch only.
@@ -15,11 +17,14 @@ from __future__ import annotations
 import importlib
 import math
 from abc import ABC, abstractmethod
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
+from typing import Annotated
 
 import torch
+from pydantic import Field, ValidationError
 
-from geoal.config import AcquisitionConfig, ConfigError
+from geoal.config import Strict, one_line
+from geoal.errors import ConfigError
 from geoal.geometry import log_magnification_factor
 
 
@@ -57,14 +62,20 @@ def threshold(mf: torch.Tensor, log_space: bool = False) -> float:
 class Strategy(ABC):
     """Scores a batch of pool points; `select` takes the top k.
 
+    A strategy with parameters declares them as a nested ``Params`` (a `geoal.config.Strict`
+    model, one documented field each); the config gives them beside the name.
+
     Args:
-        cfg: the acquisition settings (strategies read their own knobs from it).
+        params: the strategy's parameters (None: the defaults).
     """
 
     name: str = ""
 
-    def __init__(self, cfg: AcquisitionConfig | None = None):
-        self.cfg = cfg or AcquisitionConfig()
+    class Params(Strict):
+        """No parameters."""
+
+    def __init__(self, params: Strict | None = None):
+        self.params = params if params is not None else self.Params()
 
     @abstractmethod
     def score(self, model, x: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
@@ -136,11 +147,15 @@ class Random(Strategy):
 
 @register("max_loss")
 class MaxLoss(Strategy):
-    """The lowest per-point IWAE bound with K = ``cfg.loss_samples`` (beyond the paper: what a
+    """The lowest per-point IWAE bound with K = ``samples`` (beyond the paper: what a
     practitioner would try first). Score = −bound."""
 
+    class Params(Strict):
+        samples: Annotated[int, Field(gt=0)] = 50
+        """Importance samples K of the per-point IWAE bound used as the score."""
+
     def score(self, model, x, generator):
-        return -model.bound(x, self.cfg.loss_samples, generator=generator).to(torch.float64)
+        return -model.bound(x, self.params.samples, generator=generator).to(torch.float64)
 
 
 @register("mf_diverse")
@@ -148,17 +163,24 @@ class DiverseMagnificationFactor(MagnificationFactor):
     """MF, thinned so that one round's picks do not all land in one spot (beyond the paper).
 
     Rule (greedy non-maximum suppression in observation space): the candidates are the
-    ``diverse_candidates × k`` pool points of highest MF; walk them in order of decreasing MF and
+    ``candidates × k`` pool points of highest MF; walk them in order of decreasing MF and
     accept a point if its Euclidean distance to every accepted point is at least
-    r = ``diverse_radius`` × the pool's RMS spread (sqrt of the summed per-dimension variance).
+    r = ``radius`` × the pool's RMS spread (sqrt of the summed per-dimension variance).
     If fewer than k are accepted, the rest are filled by decreasing MF.
     """
+
+    class Params(Strict):
+        candidates: Annotated[int, Field(gt=0)] = 10
+        """The candidates are the top ``candidates × k`` pool points by MF."""
+        radius: Annotated[float, Field(ge=0)] = 0.1
+        """Accepted picks are at least this fraction of the pool's RMS spread apart
+        (observation space, Euclidean)."""
 
     def select(self, model, x, k, generator):
         scores = score_all(self, model, x, generator)
         order = torch.argsort(scores, descending=True, stable=True)
-        candidates = order[: self.cfg.diverse_candidates * k]
-        radius = self.cfg.diverse_radius * float(x.var(0, unbiased=False).sum().sqrt())
+        candidates = order[: self.params.candidates * k]
+        radius = self.params.radius * float(x.var(0, unbiased=False).sum().sqrt())
         accepted: list[int] = []
         for i in candidates.tolist():
             if len(accepted) == k:
@@ -171,31 +193,45 @@ class DiverseMagnificationFactor(MagnificationFactor):
         return idx, scores[idx]
 
 
-def get_strategy(spec: str, cfg: AcquisitionConfig | None = None) -> Strategy:
-    """A strategy by registry name, or ``module:attribute`` (a `Strategy` subclass or instance).
+def get_strategy(spec: str | Mapping[str, object]) -> Strategy:
+    """A strategy from its config entry: a registry name or ``module:attribute`` (a `Strategy`
+    subclass or instance), alone or as a mapping ``{name: ..., <its parameters>}``.
 
     Raises:
-        ConfigError: unknown name or an attribute that is not a strategy.
+        ConfigError: unknown name, an attribute that is not a strategy, or parameters the
+            strategy's ``Params`` reject (one line naming the strategy and the field).
     """
-    if ":" in spec:
-        module, _, attr = spec.partition(":")
+    params = dict(spec) if isinstance(spec, Mapping) else {"name": spec}
+    name = str(params.pop("name"))
+    if ":" in name:
+        module, _, attr = name.partition(":")
         try:
             obj = getattr(importlib.import_module(module), attr)
         except (ImportError, AttributeError) as err:
             raise ConfigError(
-                f"acquisition.strategies: cannot import {spec!r} ({err.__class__.__name__}: {err}); "
+                f"acquisition.strategies: cannot import {name!r} ({err.__class__.__name__}: {err}); "
                 "give 'module:ClassName' of a Strategy subclass importable from here"
             ) from None
-        if isinstance(obj, type) and issubclass(obj, Strategy):
-            obj = obj(cfg)
-        if not isinstance(obj, Strategy):
-            raise ConfigError(f"acquisition.strategies: {spec!r} is not a geoal.acquisition.Strategy")
-        if not obj.name:
-            obj.name = spec
-        return obj
-    if spec not in STRATEGIES:
+        if isinstance(obj, Strategy):
+            if params:
+                raise ConfigError(f"acquisition.strategies: {name!r} is a Strategy instance, which "
+                                  "takes no parameters from the config; name its class instead")
+            obj.name = obj.name or name
+            return obj
+        if not (isinstance(obj, type) and issubclass(obj, Strategy)):
+            raise ConfigError(f"acquisition.strategies: {name!r} is not a geoal.acquisition.Strategy")
+        cls = obj
+    elif name in STRATEGIES:
+        cls = STRATEGIES[name]
+    else:
         raise ConfigError(
-            f"acquisition.strategies: unknown strategy {spec!r}; known: {', '.join(sorted(STRATEGIES))} "
+            f"acquisition.strategies: unknown strategy {name!r}; known: {', '.join(sorted(STRATEGIES))} "
             "(or 'module:ClassName' for your own)"
         )
-    return STRATEGIES[spec](cfg)
+    try:
+        strategy = cls(cls.Params.model_validate(params))
+    except ValidationError as err:
+        raise ConfigError(one_line(err, f"acquisition.strategies: {name}")) from None
+    if not strategy.name:
+        strategy.name = name
+    return strategy

@@ -1,8 +1,9 @@
 """The ``geoal`` command.
 
     geoal run CONFIG [--set a.b=value ...] [--runner dask] [--fresh]
-                                                          run the flow the config names (a rerun
-                                                          after a crash continues it)
+                                                          run the config's experiment through
+                                                          its loop's flow (a rerun after a
+                                                          crash continues it)
     geoal demo CONFIG [--set a.b=value ...] [--out DIR]   train one toy model, write its figures
     geoal server [--port 4200]                            a Prefect server (schedules need one)
     geoal serve CONFIG (--cron EXPR | --interval S)       rerun a config on a schedule
@@ -10,7 +11,8 @@
     geoal ui [--port N]                                   MLflow UI on the project's store
 
 Bad input (config, data, model file) gives one line on stderr naming the cause and the fix, exit
-status 2, no traceback, and nothing written.
+status 2, no traceback, and nothing written: every `geoal.errors.GeoalError`. Nothing here is
+experiment-specific: the experiment (`geoal.experiments`) checks itself and picks its loop.
 """
 
 from __future__ import annotations
@@ -23,18 +25,13 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pandas as pd
-
 import geoal  # noqa: F401 — applies the offline defaults before anything else is imported
 from geoal import report, runs, settings
-from geoal.config import ConfigError, load_config
-from geoal.data import DataError, load_dataset
-from geoal.model import CalibrationError, CheckpointError
-from geoal.runs import RunError
-from geoal.tracking import TrackingError, check_store
+from geoal.config import load_config
+from geoal.errors import ConfigError, GeoalError, ServerError
+from geoal.experiments import PoolExperiment, experiment
+from geoal.tracking import check_store
 
-USER_ERRORS: tuple[type[Exception], ...] = (ConfigError, DataError, CheckpointError,
-                                            CalibrationError, RunError, TrackingError)
 log = logging.getLogger("geoal")
 
 
@@ -42,7 +39,11 @@ def _demo(args: argparse.Namespace) -> int:
     from geoal.demo import run_demo  # heavy imports (torch, lightning) only when needed
 
     cfg = load_config(args.config, args.set)
-    dataset = load_dataset(cfg)
+    exp = experiment(cfg)
+    if not isinstance(exp, PoolExperiment):
+        raise ConfigError(f"data.kind: the demo trains on a pool experiment's training set "
+                          f"(toy, npz), got '{cfg.data.kind}'; run it with geoal run")
+    dataset = exp.dataset()
     if cfg.torch_threads:
         import torch
 
@@ -52,9 +53,8 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
-FLOWS = {"pool": "flows.pool:pool_active_learning", "pendulum": "flows.pendulum:pendulum_stream",
-         "panda": "flows.panda:panda_stream"}
-"""Flows by the config's ``flow`` field."""
+FLOWS = {"pool": "flows.pool:pool_active_learning", "stream": "flows.stream:stream_active_learning"}
+"""The flow of each loop (`geoal.experiments.Experiment.loop`)."""
 
 
 def _runner_overrides(args: argparse.Namespace) -> list[str]:
@@ -70,20 +70,10 @@ def _runner_overrides(args: argparse.Namespace) -> list[str]:
 
 
 def _check(cfg, fresh: bool) -> None:
-    """Everything a run can reject before Prefect or MLflow start: data, strategies, budget,
-    model shape, the tracking store, the checkpoints of an unfinished run to continue."""
-    if cfg.flow == "pool":  # bad data, strategies or budget fail here, before Prefect or MLflow start
-        from geoal.pool import check_run
-
-        check_run(cfg, load_dataset(cfg))
-    if cfg.flow == "pendulum":
-        from geoal.data.pendulum import check_pendulum
-
-        check_pendulum(cfg)
-    if cfg.flow == "panda":
-        from geoal.data.panda import check_panda
-
-        check_panda(cfg)
+    """Everything a run can reject before Prefect or MLflow start: the experiment's own checks
+    (data, strategies, budget, model shape), the tracking store, the checkpoints of an
+    unfinished run to continue."""
+    experiment(cfg).check()
     uri = settings.mlflow_tracking_uri()
     check_store(uri)
     if not fresh and (earlier := runs.precheck(settings.OUTPUTS_DIR / cfg.name,
@@ -92,7 +82,7 @@ def _check(cfg, fresh: bool) -> None:
 
 
 def _flow(cfg):
-    module, _, name = FLOWS[cfg.flow].partition(":")
+    module, _, name = FLOWS[experiment(cfg).loop].partition(":")
     return getattr(importlib.import_module(module), name)
 
 
@@ -102,31 +92,18 @@ def _run(args: argparse.Namespace) -> int:
     flow_fn = _flow(cfg)
     if not os.environ.get("PREFECT_API_URL"):
         log.info("starting Prefect's temporary local API (about 10 s; set PREFECT_API_URL to use a server)")
-    result = flow_fn(cfg.model_dump(mode="json"), fresh=args.fresh)
+    result = flow_fn(cfg, fresh=args.fresh)
     print()
-    if "comparison" in result:
-        table = pd.DataFrame(result["comparison"])
-        cols = [c for c in ("strategy", "seeds", "final_mean", "final_std", "auc_mean", "auc_std",
-                            "auc_ratio_random", "wins_random") if c in table]
-    else:  # a stream flow: one row per (round, trajectory)
-        table = pd.DataFrame(result["trajectories"])
-        cols = [c for c in ("round", "pair", "max_mf_over_tau", "exceeds", "max_angle_jump",
-                            "max_frame_distance", "contacts", "penetration", "jerk", "path_length",
-                            "dist_to_demos") if c in table]
-    print(report.markdown(table[cols]))
-    print(f"\nparent run {result['parent_run_id']} (experiment '{cfg.name}', "
+    print(report.markdown(result.table()))
+    print(f"\nparent run {result.parent_run_id} (experiment '{cfg.name}', "
           f"store {settings.mlflow_tracking_uri()})")
-    print(f"files: {result['out']}")
+    print(f"files: {result.out}")
     print("open the comparison: make ui   (or: geoal ui), then http://127.0.0.1:5000")
     return 0
 
 
 DEFAULT_PREFECT_API = "http://127.0.0.1:4200/api"
 """Where ``geoal server`` serves the Prefect API, and where ``geoal serve`` looks for it."""
-
-
-class ServerError(ValueError):
-    """No Prefect server where one is needed; the message says how to start one."""
 
 
 def _server(args: argparse.Namespace) -> int:
@@ -184,6 +161,8 @@ def _serve(args: argparse.Namespace) -> int:
 
 
 def _compare(args: argparse.Namespace) -> int:
+    import pandas as pd
+
     from geoal.tracking import Tracker, experiment_names
 
     uri = settings.mlflow_tracking_uri()
@@ -194,7 +173,8 @@ def _compare(args: argparse.Namespace) -> int:
     cols = ["strategy", "runs", "lanes", "final_mean", "final_std", "auc_mean", "auc_std",
             "auc_ratio_random", "final_ratio_random", "wins_random"]
     for name in names:
-        rounds = Tracker(name, uri).lane_rounds() if name in existing else pd.DataFrame()
+        rounds = (report.lane_rounds(Tracker(name, uri).child_histories(report.ERROR, ("strategy", "seed")))
+                  if name in existing else pd.DataFrame())
         if rounds.empty:
             continue
         table = report.across_runs(rounds)
@@ -284,7 +264,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (*USER_ERRORS, ServerError) as err:
+    except GeoalError as err:
         print(f"geoal: error: {err}", file=sys.stderr)
         return 2
 

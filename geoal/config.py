@@ -6,6 +6,13 @@ a bad config raises `ConfigError` with one line naming the field and the rule.
 
 Fields the paper does not give (number of RBF centres, the precision floor ζ, the refresh
 period n, the warm-up length, ...) say so in their docstrings.
+
+The ``data`` section belongs to the experiment it names (``data.kind``): each experiment plugin
+(`geoal.experiments`) declares its own section, a subclass of `DataSection`, and the config
+resolves ``kind`` through the registry — a discriminated union that a new experiment joins by
+registering, without an edit here. A strategy's own parameters live with the strategy
+(`geoal.acquisition.Strategy.Params`); this module holds only what every strategy shares.
+See docs/ARCHITECTURE.md for how a config travels to the loops and to MLflow.
 """
 
 from __future__ import annotations
@@ -13,21 +20,30 @@ from __future__ import annotations
 import hashlib
 import json
 import re
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Annotated, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    SerializeAsAny,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
+
+from geoal.errors import ConfigError
 
 PositiveInt = Annotated[int, Field(gt=0)]
 PositiveFloat = Annotated[float, Field(gt=0)]
 
-
-class ConfigError(ValueError):
-    """A config that cannot be used; the message is one line naming the field and the rule."""
+__all__ = ["ConfigError", "DataSection", "ExperimentConfig", "load_config", "config_from_dict"]
 
 
-class _Strict(BaseModel):
+class Strict(BaseModel):
     """Base: unknown keys are errors, types are not coerced from strings, fields are documented."""
 
     model_config = ConfigDict(
@@ -38,75 +54,30 @@ class _Strict(BaseModel):
 # ----------------------------------------------------------------------------- data
 
 
-class ToyDataConfig(_Strict):
-    """The illustrative experiment's 2-D data set (`geoal.data.toy.make_toy`)."""
+class DataSection(Strict):
+    """Base of an experiment's ``data`` section: ``kind`` names the experiment
+    (`geoal.experiments.get_experiment`); each experiment's subclass adds its fields."""
 
-    kind: Literal["toy"] = "toy"
-    """Selects the generated toy data set."""
-    n_train: PositiveInt = 3300
-    """Training points (paper: 3.3·10³)."""
-    n_test: PositiveInt = 2000
-    """Test points (paper: 2·10³), drawn from the same distribution as the pool."""
-    n_pool: PositiveInt = 2000
-    """Acquisition-pool points (paper: 2·10³)."""
-    noise: PositiveFloat = 0.08
-    """Standard deviation of the isotropic Gaussian noise around the toy manifolds (not in the paper)."""
-    seed: int = 0
-    """Seed of the data set; fixed across model seeds so that strategies are compared on one data set."""
+    kind: str
+    """The experiment: toy, npz, pendulum, panda, or a registered plugin's name."""
 
 
-class NpzDataConfig(_Strict):
-    """A user's own data: an .npz with float arrays ``train``, ``test``, ``pool`` of shape (N, D)."""
+def _data_section(value: object) -> DataSection:
+    """Resolve ``data.kind`` through the experiment registry and validate with its section."""
+    if isinstance(value, DataSection):
+        return value
+    if not isinstance(value, Mapping):
+        raise ValueError("must be a mapping with a 'kind' (e.g. kind: toy)")
+    from geoal.experiments import get_experiment  # the registry imports this module
 
-    kind: Literal["npz"] = "npz"
-    """Selects a user-supplied .npz file."""
-    path: str
-    """Path to the .npz file (relative paths are taken from the working directory)."""
-
-
-class PendulumDataConfig(_Strict):
-    """The image-pendulum data set of the paper's Section pendulum_experiment."""
-
-    kind: Literal["pendulum"] = "pendulum"
-    """Selects the pendulum simulator."""
-    n_images: PositiveInt = 15000
-    """Number of training images T (paper: 15·10³)."""
-    ranges_deg: Annotated[
-        tuple[Annotated[tuple[float, float], Field(strict=False)], ...], Field(strict=False)
-    ] = (
-        (0.0, 150.0),
-        (180.0, 330.0),
-    )
-    """Half-open angle ranges [a, b) in degrees the images are drawn from (paper: R1, R2)."""
-    pixel_noise: PositiveFloat = 0.05
-    """Standard deviation of the Gaussian pixel noise (paper: 0.05)."""
-    seed: int = 0
-    """Seed of the data set."""
-
-
-class PandaDataConfig(_Strict):
-    """The Franka Panda reaching demonstrations of the paper's Section robot_experiment."""
-
-    kind: Literal["panda"] = "panda"
-    """Selects the MuJoCo Panda scene and its scripted demonstrator."""
-    demos_per_target: PositiveInt = 5
-    """Demonstrations per target location (the issue's five)."""
-    rate_hz: PositiveFloat = 1000.0
-    """Recording rate of the joint angles (paper: 1 kHz)."""
-    seed: int = 0
-    """Seed of the demonstrator's variation."""
-
-
-DataConfig = Annotated[
-    ToyDataConfig | NpzDataConfig | PendulumDataConfig | PandaDataConfig,
-    Field(discriminator="kind"),
-]
+    cls = get_experiment(str(value.get("kind", "toy")))  # also ``module:ClassName``
+    return cls.Data.model_validate({**value, "kind": cls.kind})
 
 
 # ----------------------------------------------------------------------------- model
 
 
-class ModelConfig(_Strict):
+class ModelConfig(Strict):
     """IWAE architecture (paper appendix tables) and the RBF precision head."""
 
     x_dim: PositiveInt = 2
@@ -145,7 +116,7 @@ class ModelConfig(_Strict):
 # ----------------------------------------------------------------------------- training
 
 
-class TrainConfig(_Strict):
+class TrainConfig(Strict):
     """Optimisation (paper appendix tables) and the two-phase training recipe."""
 
     lr: PositiveFloat = 2e-3
@@ -186,7 +157,7 @@ class TrainConfig(_Strict):
     ``CI`` is not ``true``; off on Dask workers, whose bars would interleave)."""
 
 
-class CalibrationConfig(_Strict):
+class CalibrationConfig(Strict):
     """α calibration after training (paper eq. upal)."""
 
     alpha_min: PositiveFloat = 1e-3
@@ -210,16 +181,16 @@ class CalibrationConfig(_Strict):
 # ----------------------------------------------------------------------------- active learning
 
 
-class AcquisitionConfig(_Strict):
+class AcquisitionConfig(Strict):
     """Pool-based active learning (paper Section toy_experiment): strategies, seeds, rounds."""
 
-    strategies: Annotated[tuple[str, ...], Field(min_length=1, strict=False)] = (
-        "mf",
-        "max_entropy",
-        "random",
-    )
-    """Strategies compared, by registry name (`geoal.acquisition.STRATEGIES`) or as
-    ``module:attribute`` naming a user's `Strategy` subclass or instance."""
+    strategies: Annotated[
+        tuple[str | dict[str, object], ...], Field(min_length=1, strict=False)
+    ] = ("mf", "max_entropy", "random")
+    """Strategies compared: a registry name (`geoal.acquisition.STRATEGIES`) or
+    ``module:ClassName`` of a user's `Strategy`, alone or as a mapping with the strategy's own
+    parameters, e.g. ``{name: mf_diverse, radius: 0.1}`` (validated by the strategy's
+    ``Params`` before the run starts)."""
     seeds: Annotated[tuple[int, ...], Field(min_length=1, strict=False)] = (0,)
     """Model seeds. Each seed's round-0 model is trained once and shared by its strategies,
     and round r trains from the same seed for every strategy, so strategies pair by seed."""
@@ -231,33 +202,39 @@ class AcquisitionConfig(_Strict):
     warm_start: bool = False
     """Initialise round r from round r-1's model and train only the RBF phase (not in the
     paper, which retrains from scratch: the default)."""
-    diverse_candidates: PositiveInt = 10
-    """mf_diverse: the candidates are the top ``diverse_candidates × k`` pool points by MF."""
-    diverse_radius: Annotated[float, Field(ge=0)] = 0.1
-    """mf_diverse: accepted picks are at least this fraction of the pool's RMS spread apart
-    (observation space, Euclidean)."""
-    loss_samples: PositiveInt = 50
-    """max_loss: importance samples K of the per-point IWAE bound used as the score."""
+
+    @field_validator("strategies", mode="after")
+    @classmethod
+    def _specs(cls, specs: tuple) -> tuple:
+        for spec in specs:
+            if isinstance(spec, dict) and not isinstance(spec.get("name"), str):
+                raise ValueError("a strategy given as a mapping needs a 'name', e.g. "
+                                 "{name: mf_diverse, radius: 0.1}")
+        return specs
+
+    @property
+    def strategy_names(self) -> tuple[str, ...]:
+        """The strategies' names, in order (a lane's strategy name)."""
+        return tuple(s if isinstance(s, str) else str(s["name"]) for s in self.strategies)
+
+    def spec(self, name: str) -> str | dict[str, object]:
+        """The config entry of the strategy named ``name`` (`geoal.acquisition.get_strategy`)."""
+        return self.strategies[self.strategy_names.index(name)]
 
     @model_validator(mode="after")
     def _unique(self) -> AcquisitionConfig:
-        if len(set(self.strategies)) != len(self.strategies):
+        if len(set(self.strategy_names)) != len(self.strategies):
             raise ValueError("strategies must not repeat")
         if len(set(self.seeds)) != len(self.seeds):
             raise ValueError("seeds must not repeat")
         return self
 
 
-class StreamConfig(_Strict):
+class StreamConfig(Strict):
     """Stream-based active learning (paper Sections pendulum_experiment, robot_experiment):
-    geodesics between anchor states, MF against τ, a demonstration where it exceeds."""
+    geodesics between the experiment's anchor states, MF against τ, a demonstration where it
+    exceeds. The anchors are the experiment's (`geoal.oracle.Oracle.anchor_observations`)."""
 
-    anchors: Annotated[tuple[float, ...], Field(min_length=2, strict=False)] = (
-        40.0, 120.0, 200.0, 280.0,
-    )
-    """Pendulum: the anchor angles A1, A2, … in degrees (paper: 40, 120, 200, 280); the start
-    and end latents of a trajectory are the encoder means of the anchors' clean images. (The
-    Panda's anchors are its two reaching end poses, from the demonstrations; this is unused.)"""
     cyclic: bool = True
     """Trajectories join consecutive anchors and the last to the first (A1→A2, …, An→A1)."""
     rounds: PositiveInt = 3
@@ -289,7 +266,7 @@ class StreamConfig(_Strict):
 # ----------------------------------------------------------------------------- execution
 
 
-class RunnerConfig(_Strict):
+class RunnerConfig(Strict):
     """Where a pool flow's strategy × seed lanes run. Execution only: not part of `digest`, and
     the results do not depend on it as long as ``torch_threads`` is set (numerics depend on the
     thread count)."""
@@ -311,33 +288,50 @@ class RunnerConfig(_Strict):
 # ----------------------------------------------------------------------------- experiment
 
 
-class ExperimentConfig(_Strict):
-    """One experiment: data, model, training and calibration."""
+class ExperimentConfig(Strict):
+    """One experiment run: the experiment and its data, model, training, calibration, the
+    active-learning loop's settings and where it runs."""
 
     name: Annotated[str, Field(min_length=1)]
     """Experiment name (also the MLflow experiment name)."""
     seed: int = 0
     """Seed of model initialisation and training (seeded once, at the entry point)."""
-    data: DataConfig = ToyDataConfig()
-    """Which data set, and its parameters."""
+    data: SerializeAsAny[DataSection] = Field(default_factory=lambda: _data_section({"kind": "toy"}))
+    """The experiment (``kind``) and its parameters: its data, and for a stream experiment its
+    anchors (see `geoal.experiments`)."""
     model: ModelConfig = ModelConfig()
     """IWAE architecture."""
     train: TrainConfig = TrainConfig()
     """Optimisation."""
     calibration: CalibrationConfig = CalibrationConfig()
     """α calibration."""
-    flow: Literal["pool", "pendulum", "panda"] = "pool"
-    """Which flow ``geoal run`` runs: pool-based active learning (toy or a user's .npz), or the
-    stream-based pendulum / Panda experiments."""
     acquisition: AcquisitionConfig = AcquisitionConfig()
-    """Pool-based active learning (flow = pool)."""
+    """Pool-based active learning (used by pool experiments: toy, npz)."""
     stream: StreamConfig = StreamConfig()
-    """Stream-based active learning (flow = pendulum, panda)."""
+    """Stream-based active learning (used by stream experiments: pendulum, panda)."""
     torch_threads: PositiveInt | None = None
     """torch intra-op threads, set once at the entry point (None: torch's default). Training
     numerics depend on it; results are deterministic per thread count."""
     runner: RunnerConfig = RunnerConfig()
     """Where the lanes run (``geoal run --runner dask``)."""
+
+    @field_validator("data", mode="before")
+    @classmethod
+    def _experiment(cls, value: object) -> DataSection:
+        return _data_section(value)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _moved(cls, tree: object) -> object:
+        """One-line migrations for keys of earlier versions."""
+        if isinstance(tree, Mapping):
+            for path, fix in MOVED.items():
+                node: object = tree
+                for key in path.split("."):
+                    node = node.get(key, _ABSENT) if isinstance(node, Mapping) else _ABSENT
+                if node is not _ABSENT:
+                    raise ValueError(f"{path} is no longer a config key: {fix}")
+        return tree
 
     def digest(self) -> str:
         """A short, stable hash of what determines the results: the resolved config without
@@ -345,6 +339,21 @@ class ExperimentConfig(_Strict):
         tree = self.model_dump(mode="json", exclude={"runner": True, "train": {"progress_bar"}})
         blob = json.dumps(tree, sort_keys=True).encode()
         return hashlib.sha256(blob).hexdigest()[:12]
+
+
+_ABSENT = object()
+
+MOVED = {
+    "flow": "the experiment (data.kind) chooses the loop; delete the line",
+    "stream.anchors": "the anchors belong to the pendulum; write them as data.anchors",
+    "acquisition.diverse_candidates": "write it as the strategy's own parameter, "
+                                      "strategies: [{name: mf_diverse, candidates: 10}]",
+    "acquisition.diverse_radius": "write it as the strategy's own parameter, "
+                                  "strategies: [{name: mf_diverse, radius: 0.1}]",
+    "acquisition.loss_samples": "write it as the strategy's own parameter, "
+                                "strategies: [{name: max_loss, samples: 50}]",
+}
+"""Keys of earlier versions → how to write them now (each a one-line `ConfigError`)."""
 
 
 # ----------------------------------------------------------------------------- loading
@@ -388,14 +397,17 @@ def parse_override(text: str) -> tuple[str, object]:
     return key.strip(), value
 
 
-def _one_line(err: ValidationError, source: str) -> str:
+def one_line(err: ValidationError, source: str) -> str:
+    """A validation error as one line: the source, the first failing field and its rule."""
     first = err.errors()[0]
     loc = ".".join(str(p) for p in first["loc"] if not str(p).endswith("Config"))
     loc = loc or "(top level)"
-    msg = first["msg"]
+    msg = first["msg"].removeprefix("Value error, ")
     got = first.get("input")
     extra = f" (got {got!r})" if first["type"] != "missing" and not isinstance(got, dict) else ""
     more = f"; and {len(err.errors()) - 1} more" if len(err.errors()) > 1 else ""
+    if msg.startswith((f"{loc}.", f"{loc}:")):  # the message names its field already
+        return f"{source}: {msg}{extra}{more}"
     return f"{source}: {loc}: {msg}{extra}{more}"
 
 
@@ -404,7 +416,7 @@ def config_from_dict(tree: dict, source: str = "config") -> ExperimentConfig:
     try:
         return ExperimentConfig.model_validate(tree)
     except ValidationError as err:
-        raise ConfigError(_one_line(err, source)) from None
+        raise ConfigError(one_line(err, source)) from None
 
 
 def load_config(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> ExperimentConfig:
@@ -413,7 +425,7 @@ def load_config(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -
     Args:
         path: The YAML file.
         overrides: Items of the form ``a.b=value``. ``data.path=FILE.npz`` replaces the whole
-            data section by a user's .npz (`NpzDataConfig`).
+            data section by a user's .npz (``kind: npz``).
 
     Returns:
         The validated config.
@@ -437,20 +449,3 @@ def load_config(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -
             continue
         _set_path(tree, key, value)
     return config_from_dict(tree, source=str(path))
-
-
-def check_stream_model(cfg: ExperimentConfig, kind: str, x_dim: int, x_reason: str) -> None:
-    """What a stream flow (``cfg.flow``) rejects before anything starts: data of another kind,
-    a model whose input dimension is not ``x_dim`` (``x_reason`` says why), a latent space that
-    is not 2-D (the flows draw latent maps), a Dask runner (nothing to spread: one loop whose
-    rounds each need the previous round's demonstrations). Raises `ConfigError`."""
-    if cfg.runner.kind != "sequential":
-        raise ConfigError(f"runner.kind: the {cfg.flow} flow is one loop whose rounds each need "
-                          "the previous round's demonstrations, so Dask has nothing to run in "
-                          "parallel; drop --runner dask (it spreads the pool flow's lanes)")
-    if cfg.data.kind != kind:
-        raise ConfigError(f"data.kind: the {cfg.flow} flow needs {kind} data, got '{cfg.data.kind}'")
-    if cfg.model.x_dim != x_dim:
-        raise ConfigError(f"model.x_dim: {x_reason}, got {cfg.model.x_dim}")
-    if cfg.model.z_dim != 2:
-        raise ConfigError(f"model.z_dim: the {cfg.flow} flow draws a 2-D latent map, got {cfg.model.z_dim}")

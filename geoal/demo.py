@@ -25,28 +25,12 @@ from geoal.acquisition import threshold
 from geoal.config import ExperimentConfig
 from geoal.data import Dataset
 from geoal.data.toy import CLUSTERS
-from geoal.geometry import geodesic, log_magnification_factor
-from geoal.model import calibrate_alpha, reconstruction_error, save_model, train_iwae
+from geoal.errors import ConfigError
+from geoal.geometry import geodesic, log_magnification_factor, log_mf_grid
+from geoal.model import calibrate_alpha, reconstruction_error, save_model, train_iwae, with_alpha
+from geoal.store import save_figures
 
 log = logging.getLogger(__name__)
-
-
-def latent_grid(
-    latents: torch.Tensor, n: int = 200, pad: float = 0.25
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """A square n × n grid over the latents' bounding box, padded by ``pad`` of its size.
-
-    Returns:
-        xs (n,), ys (n,), and the grid points (n·n, 2) in row-major order (y outer).
-    """
-    lo, hi = latents.min(0).values, latents.max(0).values
-    span = (hi - lo).max()
-    mid = 0.5 * (lo + hi)
-    lo, hi = mid - (0.5 + pad) * span, mid + (0.5 + pad) * span
-    xs = torch.linspace(float(lo[0]), float(hi[0]), n)
-    ys = torch.linspace(float(lo[1]), float(hi[1]), n)
-    gy, gx = torch.meshgrid(ys, xs, indexing="ij")
-    return xs, ys, torch.stack([gx.flatten(), gy.flatten()], 1)
 
 
 def demo_end_points(model, dataset: Dataset, z_train: torch.Tensor):
@@ -65,7 +49,8 @@ def demo_end_points(model, dataset: Dataset, z_train: torch.Tensor):
 def run_demo(cfg: ExperimentConfig, dataset: Dataset, out: Path) -> dict:
     """Train, calibrate, draw; write everything into ``out``. Returns the summary."""
     if cfg.model.z_dim != 2:
-        raise ValueError("the demo draws a 2-D latent map: use model.z_dim = 2")
+        raise ConfigError(f"model.z_dim: the demo draws a 2-D latent map, got {cfg.model.z_dim}; "
+                          "use --set model.z_dim=2")
     t0 = time.perf_counter()
     x_train = torch.as_tensor(dataset.train)
     x_test = torch.as_tensor(dataset.test)
@@ -75,11 +60,11 @@ def run_demo(cfg: ExperimentConfig, dataset: Dataset, out: Path) -> dict:
     model = result.model
     z_train = model.encoder_means(x_train)  # (N, 2)
     calib = calibrate_alpha(model, z_train, cfg.calibration)
+    model = with_alpha(model, calib.alpha)
     with torch.no_grad():
         log_mf_train = log_magnification_factor(model.embedding, z_train)  # (N,)
         tau = threshold(log_mf_train.exp())
-        xs, ys, grid = latent_grid(z_train)
-        log_mf_grid = log_magnification_factor(model.embedding, grid).view(len(ys), len(xs))
+        grid = log_mf_grid(model.embedding, z_train)
         recon = model.decoder_mean(z_train)
 
     z0, z1 = demo_end_points(model, dataset, z_train)
@@ -109,7 +94,7 @@ def run_demo(cfg: ExperimentConfig, dataset: Dataset, out: Path) -> dict:
             dataset.train, recon.numpy(), dataset.test,
             title=f"{cfg.name}: training data and reconstructions"),
         "latent_mf.png": plots.latent_mf_map(
-            xs.numpy(), ys.numpy(), log_mf_grid.numpy(), z_train.numpy(),
+            grid, z_train,
             curves=[geo.points.numpy()], curve_labels=["geodesic"],
             title=f"{cfg.name}: log MF, training latents, a geodesic"),
         "mf_profile.png": plots.mf_profile(
@@ -127,8 +112,7 @@ def _write_folder(out: Path, figures: dict, model, summary: dict) -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}-", dir=out.parent))
     try:
-        for name, fig in figures.items():
-            fig.savefig(tmp / name, dpi=120)
+        save_figures(tmp, figures)
         save_model(model, tmp / "model.pt", meta={"tau": summary["tau"], "alpha": summary["alpha"]})
         (tmp / "summary.json").write_text(json.dumps(summary, indent=2, default=_plain))
         if out.exists():

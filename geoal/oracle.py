@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,9 +32,11 @@ class Oracle(ABC):
         """A demonstration of the movement from anchor i to anchor j."""
 
     @abstractmethod
-    def measure(self, frames: np.ndarray) -> dict[str, float]:
-        """Smoothness figures of decoded frames (F, D) along a trajectory (larger = rougher)."""
+    def measure(self, frames: np.ndarray, shown: Sequence[Demonstration]) -> dict[str, float]:
+        """Figures of decoded frames (F, D) along a trajectory (larger = rougher or worse).
 
-    def replay(self, demo: Demonstration) -> None:  # noqa: B027 — optional hook, no-op default
-        """Take note of a demonstration an earlier, interrupted run recorded (it is not asked
-        for again). Oracles that keep what they have shown override this."""
+        Args:
+            frames: (F, D) decoder means along the trajectory.
+            shown: the demonstrations the model has been shown beyond the initial data (for
+                figures such as the distance to what was demonstrated).
+        """

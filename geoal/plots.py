@@ -42,9 +42,7 @@ def reconstructions(
 
 
 def latent_mf_map(
-    xs: np.ndarray,
-    ys: np.ndarray,
-    log_mf: np.ndarray,
+    grid: tuple,
     latents: np.ndarray | None = None,
     curves: Sequence[np.ndarray] = (),
     curve_labels: Sequence[str] = (),
@@ -59,9 +57,8 @@ def latent_mf_map(
     latents and curves (e.g. geodesics) on top.
 
     Args:
-        xs: (nx,) grid abscissae.
-        ys: (ny,) grid ordinates.
-        log_mf: (ny, nx) log MF at the grid points.
+        grid: (xs (nx,), ys (ny,), log MF (ny, nx)) as `geoal.geometry.log_mf_grid` returns
+            them (tensors or arrays).
         latents: (N, 2) training latents (encoder means), drawn as points.
         curves: each (T, 2), drawn as lines with their end points marked.
         curve_labels: legend labels of the curves.
@@ -71,6 +68,8 @@ def latent_mf_map(
         latent_label: colour bar label of ``latent_colors`` (None: no colour bar).
         point_labels: text → (2,) latent, drawn as a labelled black marker (e.g. A1…A4).
     """
+    xs, ys, log_mf = (np.asarray(a) for a in grid)
+    latents = None if latents is None else np.asarray(latents)
     fig, ax = plt.subplots(figsize=(5.5, 4.5), constrained_layout=True)
     mesh = ax.pcolormesh(xs, ys, log_mf, cmap="Greys", shading="auto", rasterized=True)
     fig.colorbar(mesh, ax=ax, label="log MF")

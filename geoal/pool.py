@@ -1,54 +1,70 @@
 """Pool-based active learning (paper Section toy_experiment): one lane = one strategy × seed.
 
-Round r of a lane:
+Round r of a lane (`lane_round`):
     train on the training set ∪ the points acquired in rounds < r (from scratch by default)
     → calibrate α (eq. upal) → τ (mean + std of MF over the training latents)
     → test reconstruction error → acquire k pool points with the strategy (rounds < R)
-    → persist the acquired points with provenance (round, strategy, seed, score).
+    → record the round.
 
-Pairing: round 0 is the same model for every strategy of a seed (`fit_round` once, shared), and
-round r ≥ 1 trains from ``derive_seed(seed, "round", r)`` for every strategy, so strategies of a
-seed differ only by the data they acquired.
+Pairing: round 0 is the same fit for every strategy of a seed (trained once, shared), and round
+r ≥ 1 trains from ``derive_seed(seed, "round", r)`` for every strategy, so strategies of a seed
+differ only by the data they acquired.
 
-Files of a lane folder (each written atomically in every round, so a crash loses at most the
-round in progress and never an acquired point; `run_lane` continues from them):
+Files of a lane (`geoal.store.RunStore`), written in this order in every round:
+    round-<r>/     model.pt and metrics.json of round r ≥ 1
     acquired.csv   one row per acquired point: round, strategy, seed, pool_index, score,
-                   region, x_0 … x_{D-1}
-    rounds.csv     one row per finished round: the metrics of `ROUND_METRICS`, per-region test
-                   errors, alpha_residual, train_seconds, attempts, training_failed and
+                   region (when the data have regions), x_0 … x_{D-1}
+    rounds.csv     one row per finished round: round, strategy, seed, the test errors (overall
+                   and per region), the fit's metrics (`geoal.fit.Fit.metrics`) and
                    round_seconds (the round's wall time in this lane; at round 0 only the
                    acquisition, since the training is shared)
-    round-<r>/     model.pt and metrics.json of round r ≥ 1 (`save_fit`)
+Resume (`LaneState.read`): rounds in rounds.csv are done; the round in progress reuses its
+saved fit and its acquired points if they were written, so nothing is trained or acquired twice.
 
-No MLflow or Prefect here: the flow passes ``on_round`` to record each round where it wants.
+No MLflow or Prefect here: the caller passes ``on_round`` to record each round where it wants.
 """
 
 from __future__ import annotations
 
-import json
 import logging
-import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import torch
 
 from geoal.acquisition import Strategy, get_strategy
-from geoal.config import ConfigError, ExperimentConfig
+from geoal.config import ExperimentConfig
 from geoal.data import Dataset
-from geoal.data.toy import REGION_NAMES
-from geoal.fit import fit
-from geoal.model import IWAE, CheckpointError, load_model, save_model
+from geoal.errors import CheckpointError, ConfigError
+from geoal.fit import Fit, fit
+from geoal.model import IWAE
 from geoal.seeding import derive_seed
+from geoal.store import RunStore
 
 log = logging.getLogger(__name__)
 
-ROUND_METRICS = ("test_recon_error", "train_neg_bound", "tau", "alpha", "n_train")
-"""Metrics every round records (plus per-region test errors when the data have regions)."""
+
+@dataclass(frozen=True)
+class Lane:
+    """One strategy × seed lane of a pool experiment."""
+
+    strategy: str
+    """The strategy's name (`geoal.acquisition.Strategy.name`)."""
+    seed: int
+    """The model seed."""
+
+    @property
+    def name(self) -> str:
+        """``<strategy>-seed<seed>``: the lane's folder and MLflow run name."""
+        return f"{self.strategy}-seed{self.seed}"
+
+
+def lanes(cfg: ExperimentConfig) -> list[Lane]:
+    """Every lane of a config, seeds outer."""
+    return [Lane(s, seed) for seed in cfg.acquisition.seeds for s in cfg.acquisition.strategy_names]
 
 
 # ----------------------------------------------------------------------------- the pool
@@ -79,24 +95,14 @@ def check_budget(cfg: ExperimentConfig, dataset: Dataset) -> None:
 
 
 def check_run(cfg: ExperimentConfig, dataset: Dataset) -> None:
-    """Everything a run can reject before it starts: every strategy resolves, and the pool holds
-    the budget. Raises `ConfigError`."""
+    """Everything a pool run can reject before it starts: every strategy resolves with its
+    parameters, and the pool holds the budget. Raises `ConfigError`."""
     for spec in cfg.acquisition.strategies:
-        get_strategy(spec, cfg.acquisition)
+        get_strategy(spec)
     check_budget(cfg, dataset)
 
 
 # ----------------------------------------------------------------------------- one round
-
-
-@dataclass
-class RoundFit:
-    """A round's trained, calibrated model and its metrics."""
-
-    model: IWAE
-    """Trained model with the calibrated α."""
-    metrics: dict[str, float]
-    """`ROUND_METRICS`, per-region test errors, alpha_residual, train_seconds, attempts."""
 
 
 def region_errors(model: IWAE, dataset: Dataset) -> dict[str, float]:
@@ -106,25 +112,19 @@ def region_errors(model: IWAE, dataset: Dataset) -> dict[str, float]:
     with torch.no_grad():
         sq = (model.decoder_mean(model.encoder_means(x)) - x).pow(2).mean(-1)  # (M,)
     out = {"test_recon_error": float(sq.mean())}
-    if dataset.test_region is not None:
-        for label, name in REGION_NAMES.items():
+    if dataset.test_region is not None and dataset.region_names:
+        for label, name in dataset.region_names.items():
             sel = torch.as_tensor(dataset.test_region == label)
             if sel.any():
                 out[f"test_recon_error_{name}"] = float(sq[sel].mean())
     return out
 
 
-def fit_round(
-    cfg: ExperimentConfig,
-    dataset: Dataset,
-    acquired: list[int],
-    seed: int,
-    init: IWAE | None = None,
-) -> RoundFit:
-    """Train on the training set ∪ acquired, calibrate α, compute τ and the test errors."""
+def fit_round(cfg: ExperimentConfig, dataset: Dataset, acquired: list[int], seed: int,
+              init: IWAE | None = None) -> Fit:
+    """Train on the training set ∪ acquired, calibrate α, τ; the test errors lead the metrics."""
     result = fit(cfg, training_set(dataset, acquired), seed, init)
-    metrics = {**region_errors(result.model, dataset), **result.metrics()}
-    return RoundFit(result.model, metrics)
+    return Fit(result.model, result.latents, {**region_errors(result.model, dataset), **result.metrics})
 
 
 def round_seed(seed: int, round_: int) -> int:
@@ -133,14 +133,8 @@ def round_seed(seed: int, round_: int) -> int:
     return seed if round_ == 0 else derive_seed(seed, "round", round_)
 
 
-def acquire(
-    strategy: Strategy,
-    model: IWAE,
-    dataset: Dataset,
-    acquired: list[int],
-    k: int,
-    generator: torch.Generator,
-) -> tuple[np.ndarray, np.ndarray]:
+def acquire(strategy: Strategy, model: IWAE, dataset: Dataset, acquired: list[int], k: int,
+            generator: torch.Generator) -> tuple[np.ndarray, np.ndarray]:
     """k pool points not acquired yet: their pool indices (k,) and scores (k,)."""
     left = remaining(dataset, acquired)
     if len(left) < k:
@@ -149,146 +143,118 @@ def acquire(
     return left[idx.numpy()], scores.numpy()
 
 
-# ----------------------------------------------------------------------------- files
-
-
-def _write_csv(frame: pd.DataFrame, path: Path) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    frame.to_csv(tmp, index=False)
-    os.replace(tmp, path)
-
-
-def read_acquired(lane_dir: Path) -> pd.DataFrame:
-    """The lane's acquired points (empty frame if none yet)."""
-    path = Path(lane_dir) / "acquired.csv"
-    return pd.read_csv(path) if path.is_file() else pd.DataFrame()
-
-
-def read_rounds(lane_dir: Path) -> pd.DataFrame:
-    """The lane's finished rounds (empty frame if none yet)."""
-    path = Path(lane_dir) / "rounds.csv"
-    return pd.read_csv(path) if path.is_file() else pd.DataFrame()
-
-
-def _append(lane_dir: Path, name: str, rows: pd.DataFrame) -> None:
-    path = lane_dir / name
-    old = pd.read_csv(path) if path.is_file() else None
-    _write_csv(rows if old is None else pd.concat([old, rows], ignore_index=True), path)
-
-
-def save_fit(fit: RoundFit, folder: Path) -> None:
-    """Persist a round's model and metrics (model.pt, then metrics.json: a folder with
-    metrics.json is complete)."""
-    folder.mkdir(parents=True, exist_ok=True)
-    save_model(fit.model, folder / "model.pt", meta={"alpha": fit.metrics["alpha"]})
-    tmp = folder / ".metrics.json.tmp"
-    tmp.write_text(json.dumps(fit.metrics, indent=2))
-    os.replace(tmp, folder / "metrics.json")
-
-
-def load_fit(folder: Path) -> RoundFit:
-    """Read what `save_fit` wrote. Raises `CheckpointError` for a missing or corrupt model."""
-    model, _ = load_model(folder / "model.pt")
-    try:
-        metrics = json.loads((folder / "metrics.json").read_text())
-    except (OSError, ValueError):
-        raise CheckpointError(f"{folder / 'metrics.json'}: unreadable round metrics; "
-                              f"delete {folder} to retrain that round") from None
-    return RoundFit(model, metrics)
-
-
-def has_fit(folder: Path) -> bool:
-    """Whether ``folder`` holds a round `save_fit` finished writing (delete model.pt to make a
-    resumed run retrain that round)."""
-    return (folder / "metrics.json").is_file() and (folder / "model.pt").is_file()
+def provenance(dataset: Dataset, idx: np.ndarray, scores: np.ndarray, round_: int,
+               lane: Lane) -> pd.DataFrame:
+    """acquired.csv rows of the points ``idx`` (k,) acquired in ``round_`` by ``lane``."""
+    frame = pd.DataFrame({"round": round_, "strategy": lane.strategy, "seed": lane.seed,
+                          "pool_index": idx.astype(np.int64), "score": scores.astype(np.float64)})
+    if dataset.pool_region is not None and dataset.region_names:
+        frame["region"] = [dataset.region_names[int(v)] for v in dataset.pool_region[idx]]
+    for d in range(dataset.dim):
+        frame[f"x_{d}"] = dataset.pool[idx, d].astype(np.float64)
+    return frame
 
 
 # ----------------------------------------------------------------------------- a lane
 
 
-def run_lane(
-    cfg: ExperimentConfig,
-    dataset: Dataset,
-    strategy: Strategy,
-    seed: int,
-    round_zero: RoundFit,
-    lane_dir: Path,
-    on_round: Callable[[int, dict[str, float]], None] | None = None,
-) -> pd.DataFrame:
-    """Rounds 0..R of one strategy × seed lane, starting from the seed's shared round-0 fit.
+@dataclass(frozen=True)
+class LaneState:
+    """Where a lane stands between rounds."""
 
-    Continues what an interrupted call left in ``lane_dir``: rounds listed in rounds.csv are not
-    recomputed; the round in progress reuses its saved model (``round-<r>/``) and its acquired
-    points if they were written, so nothing is trained or acquired twice. Round r's files are
-    written in the order model → acquired.csv → rounds.csv.
+    round: int
+    """The next round to run (rounds 0 .. round − 1 are done)."""
+    acquired: tuple[int, ...]
+    """Pool indices acquired in rounds < ``round``, in acquisition order."""
+    pending: tuple[int, ...] = ()
+    """Pool indices acquired in round ``round`` before an interruption (reused, not re-acquired)."""
+    fit: Fit | None = None
+    """The fit of round ``round − 1`` (the warm start of round ``round``), when known."""
+
+    @classmethod
+    def read(cls, store: RunStore, lane: Lane, cfg: ExperimentConfig, dataset: Dataset,
+             round_zero: Fit) -> LaneState:
+        """The state the lane's files describe (a new lane: round 0, nothing acquired).
+
+        Raises:
+            CheckpointError: the files belong to another lane or are inconsistent.
+        """
+        done, got = store.table("rounds"), store.table("acquired")
+        _check_lane(store, done, got, lane, cfg.acquisition.k, cfg.acquisition.rounds)
+        start = len(done)
+        acquired = tuple(got[got["round"] < start]["pool_index"]) if len(got) else ()
+        pending = tuple(got[got["round"] == start]["pool_index"]) if len(got) else ()
+        prev = round_zero
+        if start > 1 and cfg.acquisition.warm_start:
+            prev = store.load_fit(start - 1, training_set(dataset, list(acquired[: -cfg.acquisition.k])))
+        return cls(start, tuple(int(i) for i in acquired), tuple(int(i) for i in pending), prev)
+
+
+def lane_round(cfg: ExperimentConfig, dataset: Dataset, strategy: Strategy, lane: Lane,
+               store: RunStore, state: LaneState, round_zero: Fit) -> tuple[dict[str, float], LaneState]:
+    """Run round ``state.round`` of a lane (module docstring); its metrics and the next state."""
+    acq, r, t0 = cfg.acquisition, state.round, time.perf_counter()
+    acquired = list(state.acquired)
+    if r == 0:
+        current = round_zero
+    elif store.has_fit(r):  # saved before an interruption
+        current = store.load_fit(r, training_set(dataset, acquired))
+    else:
+        init = state.fit.model if acq.warm_start and state.fit is not None else None
+        current = fit_round(cfg, dataset, acquired, round_seed(lane.seed, r), init)
+        store.save_fit(r, current)
+    idx: list[int] = list(state.pending)
+    if r < acq.rounds and not idx:
+        gen = torch.Generator().manual_seed(derive_seed(lane.seed, "acquire", strategy.name, r))
+        picks, scores = acquire(strategy, current.model, dataset, acquired, acq.k, gen)
+        store.append("acquired", provenance(dataset, picks, scores, r, lane))
+        idx = picks.tolist()
+    metrics = {**current.metrics, "round_seconds": time.perf_counter() - t0}
+    store.append("rounds", pd.DataFrame([{"round": r, "strategy": lane.strategy, "seed": lane.seed,
+                                          **metrics}]))
+    log.info("  %-12s seed %d round %d/%d: test error %.4g, τ %.3g, α %.3g, n_train %d",
+             lane.strategy, lane.seed, r, acq.rounds, metrics["test_recon_error"], metrics["tau"],
+             metrics["alpha"], metrics["n_train"])
+    return metrics, LaneState(r + 1, tuple(acquired + idx), (), current)
+
+
+def run_lane(cfg: ExperimentConfig, dataset: Dataset, strategy: Strategy, lane: Lane,
+             round_zero: Fit, store: RunStore,
+             on_round: Callable[[int, dict[str, float]], None] | None = None) -> pd.DataFrame:
+    """Rounds 0..R of one lane from the seed's shared round-0 fit, continuing what an
+    interrupted call left in ``store``.
 
     Args:
-        cfg: the experiment (``cfg.acquisition`` holds k, R, warm_start).
-        dataset: training, test and pool data.
-        strategy: the acquisition strategy.
-        seed: the lane's seed.
-        round_zero: the seed's round-0 model and metrics (shared by its strategies).
-        lane_dir: folder for acquired.csv, rounds.csv and round-<r>/ (created).
-        on_round: called after each round this call finishes with (round, metrics).
+        on_round: called with (round, metrics) after each round this call runs.
 
     Returns:
-        rounds.csv as a frame: one row per round, columns round, strategy, seed and the metrics.
+        rounds.csv as a frame: one row per round.
 
     Raises:
-        CheckpointError: the lane folder holds files of another lane or of an inconsistent run.
+        CheckpointError: the lane's files belong to another lane or are inconsistent.
     """
-    acq = cfg.acquisition
-    lane_dir.mkdir(parents=True, exist_ok=True)
-    done, got = read_rounds(lane_dir), read_acquired(lane_dir)
-    start = len(done)
-    _check_lane(lane_dir, done, got, strategy.name, seed, acq.k, acq.rounds)
-    acquired = got[got["round"] < start]["pool_index"].tolist() if len(got) else []
-    pending = got[got["round"] == start] if len(got) else got  # acquired, round not finished
-    fit = round_zero
-    if start > 1 and acq.warm_start:
-        fit = load_fit(lane_dir / f"round-{start - 1}")
-    if start:
-        log.info("  %-12s seed %d: rounds 0..%d done in an earlier flow run%s", strategy.name, seed,
-                 start - 1, "" if start > acq.rounds else ", continuing")
-    for r in range(start, acq.rounds + 1):
-        t0 = time.perf_counter()
-        if r > 0:
-            folder = lane_dir / f"round-{r}"
-            if has_fit(folder):
-                fit = load_fit(folder)
-            else:
-                fit = fit_round(cfg, dataset, acquired, round_seed(seed, r),
-                                init=fit.model if acq.warm_start else None)
-                save_fit(fit, folder)
-        if r < acq.rounds:
-            if r == start and len(pending):
-                idx = pending["pool_index"].to_numpy()
-            else:
-                gen = torch.Generator().manual_seed(derive_seed(seed, "acquire", strategy.name, r))
-                idx, scores = acquire(strategy, fit.model, dataset, acquired, acq.k, gen)
-                _append(lane_dir, "acquired.csv", _provenance(dataset, idx, scores, r, strategy.name, seed))
-            acquired += idx.tolist()
-        metrics = {**fit.metrics, "round_seconds": time.perf_counter() - t0}
-        _append(lane_dir, "rounds.csv",
-                pd.DataFrame([{"round": r, "strategy": strategy.name, "seed": seed, **metrics}]))
-        log.info("  %-12s seed %d round %d/%d: test error %.4g, τ %.3g, α %.3g, n_train %d",
-                 strategy.name, seed, r, acq.rounds, metrics["test_recon_error"],
-                 metrics["tau"], metrics["alpha"], metrics["n_train"])
+    state = LaneState.read(store, lane, cfg, dataset, round_zero)
+    if state.round:
+        log.info("  %-12s seed %d: rounds 0..%d done in an earlier flow run%s", lane.strategy,
+                 lane.seed, state.round - 1, "" if state.round > cfg.acquisition.rounds else ", continuing")
+    while state.round <= cfg.acquisition.rounds:
+        metrics, next_state = lane_round(cfg, dataset, strategy, lane, store, state, round_zero)
         if on_round is not None:
-            on_round(r, metrics)
-    return read_rounds(lane_dir)
+            on_round(state.round, metrics)
+        state = next_state
+    return store.table("rounds")
 
 
-def _check_lane(lane_dir: Path, done: pd.DataFrame, got: pd.DataFrame, strategy: str, seed: int,
-                k: int, rounds: int) -> None:
+def _check_lane(store: RunStore, done: pd.DataFrame, got: pd.DataFrame, lane: Lane, k: int,
+                rounds: int) -> None:
     """The files an earlier call left must be this lane's: rounds 0..n−1 finished, k distinct
     points acquired in each finished round < R, and k or none in round n (one append)."""
     def bad(why: str) -> CheckpointError:
-        return CheckpointError(f"{lane_dir}: {why}; move the folder away to start the lane afresh")
+        return CheckpointError(f"{store.folder}: {why}; move the folder away to start the lane afresh")
 
     for frame, name in ((done, "rounds.csv"), (got, "acquired.csv")):
-        if len(frame) and (set(frame["strategy"]) != {strategy} or set(frame["seed"]) != {seed}):
-            raise bad(f"{name} belongs to another lane (expected {strategy}, seed {seed})")
+        if len(frame) and (set(frame["strategy"]) != {lane.strategy} or set(frame["seed"]) != {lane.seed}):
+            raise bad(f"{name} belongs to another lane (expected {lane.strategy}, seed {lane.seed})")
     if len(done) and done["round"].tolist() != list(range(len(done))):
         raise bad("rounds.csv does not list rounds 0, 1, … in order")
     counts = got.groupby("round").size().to_dict() if len(got) else {}
@@ -297,14 +263,3 @@ def _check_lane(lane_dir: Path, done: pd.DataFrame, got: pd.DataFrame, strategy:
             or any(r not in full and (r != len(done) or c != k) for r, c in counts.items())
             or (len(got) and not got["pool_index"].is_unique)):
         raise bad(f"acquired.csv does not hold k = {k} distinct points per finished round")
-
-
-def _provenance(dataset: Dataset, idx: np.ndarray, scores: np.ndarray, round_: int,
-                strategy: str, seed: int) -> pd.DataFrame:
-    frame = pd.DataFrame({"round": round_, "strategy": strategy, "seed": seed,
-                          "pool_index": idx.astype(np.int64), "score": scores.astype(np.float64)})
-    if dataset.pool_region is not None:
-        frame["region"] = [REGION_NAMES[int(v)] for v in dataset.pool_region[idx]]
-    for d in range(dataset.dim):
-        frame[f"x_{d}"] = dataset.pool[idx, d].astype(np.float64)
-    return frame

@@ -101,7 +101,7 @@ def across_runs(rounds: pd.DataFrame, baseline: str = "random") -> pd.DataFrame:
     Adds ``runs`` (runs contributing lanes of the strategy) and names the lane count ``lanes``.
 
     Args:
-        rounds: `geoal.tracking.Tracker.lane_rounds` (the rounds table with ``parent_run_id``,
+        rounds: `lane_rounds` of the lanes' MLflow histories (the rounds table with ``parent_run_id``,
             ``config_digest`` and ``start_time`` columns).
     """
     lanes = rounds[["parent_run_id", "config_digest", "start_time", "strategy", "seed"]]
@@ -113,6 +113,27 @@ def across_runs(rounds: pd.DataFrame, baseline: str = "random") -> pd.DataFrame:
     n_runs = rounds.groupby("strategy")["parent_run_id"].nunique()
     table.insert(1, "runs", table["strategy"].map(n_runs).astype(int))
     return table.sort_values("auc_mean", kind="stable").reset_index(drop=True)
+
+
+def comparison_metrics(table: pd.DataFrame) -> dict[str, float]:
+    """The comparison as scalar metrics of the parent run: ``final_error_<s>``, ``auc_<s>`` and,
+    with a random baseline, ``auc_ratio_random_<s>`` and ``final_ratio_random_<s>``."""
+    out = {}
+    for _, row in table.iterrows():
+        s = row["strategy"]
+        out |= {f"final_error_{s}": row["final_mean"], f"auc_{s}": row["auc_mean"]}
+        if "auc_ratio_random" in row:
+            out |= {f"auc_ratio_random_{s}": row["auc_ratio_random"],
+                    f"final_ratio_random_{s}": row["final_ratio_random"]}
+    return out
+
+
+def lane_rounds(histories: pd.DataFrame) -> pd.DataFrame:
+    """`geoal.tracking.Tracker.child_histories` of the lanes (tags strategy, seed) as the rounds
+    table `across_runs` reads: ``step`` → ``round``, seeds as integers."""
+    if histories.empty:
+        return histories
+    return histories.rename(columns={"step": "round"}).astype({"seed": int})
 
 
 def pairwise(rounds: pd.DataFrame, column: str = "auc") -> pd.DataFrame:

@@ -5,15 +5,15 @@ A flow run writes into ``outputs/<name>/<parent run id>/`` and records there, in
     key            `run_key` of the config (what must match for a rerun to continue this run)
     uri            the MLflow tracking URI its runs live in
     parent_run_id  the MLflow parent run
-    children       {"<strategy>-seed<s>": run id} of the pool lanes (empty for stream flows)
+    children       {lane name: run id} of the pool lanes (empty for stream flows)
     status         "running" until the flow ends, then "finished"
 
 Rerunning the same command after a crash (``SIGKILL``, an exception, a power cut) finds the newest
 folder with the same key and store whose status is not "finished" and whose lock no live process
-holds, and continues it: the flow's round files (``geoal.pool``, ``geoal.stream``) say which rounds
-are done. A rerun of a finished experiment starts a new run. Two processes never share a folder:
-the flow holds an exclusive ``flock`` on ``<folder>/.lock`` while it runs; the kernel drops it
-when the process dies.
+holds, and continues it: the loops' round files (`geoal.store`, read by `geoal.pool` and
+`geoal.stream`) say which rounds are done. A rerun of a finished experiment starts a new run. Two
+processes never share a folder: the flow holds an exclusive ``flock`` on ``<folder>/.lock``
+while it runs; the kernel drops it when the process dies.
 
 No MLflow or Prefect here (the flows pair the folder with the Tracker).
 """
@@ -23,13 +23,13 @@ from __future__ import annotations
 import fcntl
 import hashlib
 import json
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from geoal.config import ExperimentConfig
-from geoal.model import CheckpointError
+from geoal.errors import CheckpointError
 from geoal.model.iwae import read_checkpoint
+from geoal.store import write_text
 
 RUN_FILE = "run.json"
 LOCK_FILE = ".lock"
@@ -37,11 +37,13 @@ LOCK_FILE = ".lock"
 
 def run_key(cfg: ExperimentConfig) -> str:
     """What a resumed run must share with the crashed one: the config's `digest` (execution
-    settings excluded) and, for a user's .npz, the bytes of the file (an edited file is new data).
+    settings excluded) and, for an experiment reading a file (``data.path``, e.g. a user's
+    .npz), the bytes of the file (an edited file is new data).
     """
     h = hashlib.sha256(cfg.digest().encode())
-    if cfg.data.kind == "npz" and Path(cfg.data.path).is_file():
-        with open(cfg.data.path, "rb") as f:
+    path = getattr(cfg.data, "path", None)  # an experiment reading a file: its bytes count
+    if isinstance(path, str) and Path(path).is_file():
+        with open(path, "rb") as f:
             for block in iter(lambda: f.read(1 << 20), b""):
                 h.update(block)
     return h.hexdigest()[:16]
@@ -69,9 +71,7 @@ class RunFolder:
 
     def write(self) -> None:
         """Rewrite run.json atomically."""
-        tmp = self.path / f".{RUN_FILE}.tmp"
-        tmp.write_text(json.dumps(self.record, indent=2, sort_keys=True))
-        os.replace(tmp, self.path / RUN_FILE)
+        write_text(self.path / RUN_FILE, json.dumps(self.record, indent=2, sort_keys=True))
 
     def finish(self) -> None:
         """Mark the run finished (a rerun then starts a new one) and release the lock."""
@@ -153,10 +153,6 @@ def create(root: Path, key: str, uri: str, parent_run_id: str,
                              "children": dict(children or {}), "status": "running"}, _lock=lock)
     run.write()
     return run
-
-
-class RunError(ValueError):
-    """A run folder that cannot be continued; the message names it and what to do."""
 
 
 def check_checkpoints(folder: Path) -> None:

@@ -1,6 +1,6 @@
 """Stream-based active learning (paper Sections pendulum_experiment, robot_experiment).
 
-Round r:
+Round r (`stream_round`):
     train on the data set ∪ the demonstrations requested so far (from scratch, the paper's
     "retrained with the new data") → calibrate α → τ
     → for each pair of anchors (A1→A2, …): geodesic between the encoder means of the anchors'
@@ -10,60 +10,79 @@ Round r:
 The loop stops when no trajectory exceeds τ, or after ``stream.rounds`` retrainings. The decision
 uses only points along the geodesics (stream-based: no pool is scored).
 
-Files of the folder (rewritten atomically after every round; a crash loses at most the round in
-progress and never a demonstration; `run_stream` continues from them):
-    demos.npz          every requested demonstration: observations (M, D), states (M, S),
+Files (`geoal.store.RunStore`), written in this order in every round:
+    round-<r>/model.pt, metrics.json   the round's fit
+    demos.npz          every demonstration recorded: observations (M, D), states (M, S),
                        round (M,), pair (M,) index into the pairs, demo (M,) index in its request
+    round-<r>/trajectories.npz         points, t, mf, frame_t, frames, frame_mf per pair
     trajectories.csv   one row per (round, pair): max_mf, max_mf_over_tau, exceeds, length, the
-                       oracle's smoothness figures
-    rounds.csv         one row per round: `geoal.fit.Fit.metrics`, n_demonstrations, exceeding
-    round-<r>/model.pt and round-<r>/trajectories.npz (points, t, mf, frame_t, frames per pair)
+                       oracle's figures
+    rounds.csv         one row per round: `geoal.fit.Fit.metrics`, n_demonstrations,
+                       n_exceeding, per-pair figures, the experiment's extra metrics, requested
+Resume (`StreamState.read`): rounds in rounds.csv are done; the round in progress reuses its
+saved fit and its recorded demonstrations — a demonstration is never asked for twice.
 
-No MLflow or Prefect here: the flow passes ``on_round`` to record each round where it wants.
+No MLflow or Prefect here: the caller passes ``on_round`` to record each round where it wants.
 """
 
 from __future__ import annotations
 
 import logging
-import os
-import zipfile
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
-import pandas as pd
 import torch
 
 from geoal.config import ExperimentConfig, StreamConfig
 from geoal.fit import Fit, fit
 from geoal.geometry import Geodesic, GeodesicOptions, geodesic, resample
-from geoal.model import CheckpointError, save_model
 from geoal.oracle import Demonstration, Oracle
 from geoal.seeding import derive_seed
+from geoal.store import RunStore, write_npz
 
 log = logging.getLogger(__name__)
 
 
-def pairs(n_anchors: int, cyclic: bool) -> list[tuple[int, int]]:
-    """(i, j) anchor pairs: consecutive, and the last back to the first when ``cyclic``."""
-    out = [(i, i + 1) for i in range(n_anchors - 1)]
+@dataclass(frozen=True)
+class Pair:
+    """A trajectory's anchors, 0-based: from anchor ``i`` to anchor ``j``. Its ``name`` (A1A2
+    for (0, 1)) is the suffix of the pair's metrics."""
+
+    i: int
+    j: int
+
+    @property
+    def name(self) -> str:
+        return f"A{self.i + 1}A{self.j + 1}"
+
+
+def pairs(n_anchors: int, cyclic: bool) -> list[Pair]:
+    """Consecutive anchor pairs, and the last back to the first when ``cyclic``."""
+    out = [Pair(i, i + 1) for i in range(n_anchors - 1)]
     if cyclic and n_anchors > 2:
-        out.append((n_anchors - 1, 0))
+        out.append(Pair(n_anchors - 1, 0))
     return out
 
 
-def pair_name(i: int, j: int) -> str:
-    """A1A2 for (0, 1): the metric suffix of a pair."""
-    return f"A{i + 1}A{j + 1}"
+@dataclass(frozen=True)
+class Recorded:
+    """A demonstration with its provenance."""
+
+    round: int
+    """The round after which it was requested (it trains rounds > round)."""
+    pair: int
+    """Index of its pair in `pairs`."""
+    index: int
+    """Its index among the pair's demonstrations of that round."""
+    demo: Demonstration
 
 
 @dataclass
 class Trajectory:
     """A geodesic between two anchors and what was measured along it."""
 
-    name: str
-    """Pair name, e.g. A2A3."""
+    pair: Pair
     geodesic: Geodesic
     """The curve, its length and its MF at latent-equispaced samples."""
     tau: float
@@ -75,7 +94,11 @@ class Trajectory:
     frame_mf: np.ndarray
     """(F,) MF at the frames (interpolated from the dense samples)."""
     metrics: dict[str, float] = field(default_factory=dict)
-    """The oracle's smoothness figures."""
+    """The oracle's figures (`Oracle.measure`)."""
+
+    @property
+    def name(self) -> str:
+        return self.pair.name
 
     @property
     def max_mf_over_tau(self) -> float:
@@ -94,26 +117,34 @@ class Trajectory:
                 "exceeds": self.exceeds, "length": g.length, "mf_spacing": g.mf_spacing,
                 "geodesic_seconds": g.seconds, **self.metrics}
 
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The curve and frames as round-<r>/trajectories.npz holds them (keys ``<pair>_…``)."""
+        g = self.geodesic
+        return {f"{self.name}_points": g.points.numpy(), f"{self.name}_t": g.t.numpy(),
+                f"{self.name}_mf": g.mf.numpy(), f"{self.name}_frames": self.frames,
+                f"{self.name}_frame_t": self.frame_t, f"{self.name}_frame_mf": self.frame_mf}
 
-def trajectories(fit_: Fit, oracle: Oracle, cfg: StreamConfig) -> list[Trajectory]:
+
+def trajectories(fit_: Fit, oracle: Oracle, cfg: StreamConfig,
+                 shown: Sequence[Demonstration] = ()) -> list[Trajectory]:
     """Geodesics between the anchors' latents under ``fit_``'s model, MF along them (paper eq.
-    acqfct on the curve) and their decoded frames."""
+    acqfct on the curve), their decoded frames and the oracle's figures of them."""
     model = fit_.model
     anchors = model.encoder_means(torch.as_tensor(oracle.anchor_observations()))  # (A, d)
     opts = GeodesicOptions(graph=cfg.geodesic_graph, edge_subdivisions=cfg.geodesic_subdivisions)
     step = -(-len(fit_.latents) // cfg.geodesic_graph_latents)  # ceil: at most that many
     graph_latents = fit_.latents[::step]
     out = []
-    for i, j in pairs(len(anchors), cfg.cyclic):
-        g = geodesic(model.embedding, anchors[i], anchors[j], method=cfg.geodesic_method,
+    for pair in pairs(len(anchors), cfg.cyclic):
+        g = geodesic(model.embedding, anchors[pair.i], anchors[pair.j], method=cfg.geodesic_method,
                      n_points=cfg.geodesic_points, latents=graph_latents, options=opts)
         points = resample(g.points, cfg.frames)  # (F, d), equal latent arc length
         with torch.no_grad():
             frames = model.decoder_mean(points).numpy()  # (F, D)
         frame_t = np.linspace(0.0, 1.0, cfg.frames)
         frame_mf = np.interp(frame_t, g.t.numpy(), g.mf.numpy())
-        out.append(Trajectory(pair_name(i, j), g, fit_.tau, frame_t, frames, frame_mf,
-                              oracle.measure(frames)))
+        out.append(Trajectory(pair, g, fit_.tau, frame_t, frames, frame_mf,
+                              oracle.measure(frames, shown)))
     return out
 
 
@@ -124,173 +155,155 @@ class StreamRound:
     round: int
     fit: Fit
     trajectories: list[Trajectory]
-    requested: list[str]
+    requested: list[Pair]
     """Pairs whose demonstrations were requested after this round (empty: none, or last round)."""
-    n_demonstrations: int
-    """Demonstrations requested up to and including this round."""
+    trained_on: tuple[Recorded, ...]
+    """The demonstrations this round trained on (rounds < this one)."""
+    recorded: tuple[Recorded, ...]
+    """The demonstrations recorded after this round."""
+    extra: dict[str, float] = field(default_factory=dict)
+    """The experiment's own metrics of the round (`geoal.experiments.StreamExperiment.round_metrics`)."""
+
+    @property
+    def n_demonstrations(self) -> int:
+        """Demonstrations recorded up to and including this round."""
+        return len(self.trained_on) + len(self.recorded)
 
     def metrics(self) -> dict[str, float]:
-        """The round's scalars: fit metrics, per-pair max MF / τ and smoothness, counts."""
-        out = self.fit.metrics() | {"n_demonstrations": float(self.n_demonstrations),
-                                    "n_exceeding": float(sum(t.exceeds for t in self.trajectories))}
+        """The round's scalars: fit metrics, counts, per-pair max MF / τ and figures, extras."""
+        out = self.fit.metrics | {"n_demonstrations": float(self.n_demonstrations),
+                                  "n_exceeding": float(sum(t.exceeds for t in self.trajectories))}
         for t in self.trajectories:
             out[f"max_mf_over_tau_{t.name}"] = t.max_mf_over_tau
             out |= {f"{k}_{t.name}": v for k, v in t.metrics.items()}
-        return out
+        return out | self.extra
 
 
-def _save_npz(path: Path, **arrays: np.ndarray) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "wb") as fh:
-        np.savez(fh, **arrays)
-    os.replace(tmp, path)
+@dataclass(frozen=True)
+class StreamState:
+    """Where the stream loop stands between rounds."""
+
+    round: int
+    """The next round to run."""
+    demos: tuple[Recorded, ...] = ()
+    """Every demonstration recorded, by (round, pair, index); those of round ``round`` were
+    recorded before an interruption and are reused."""
+    stopped: bool = False
+    """The loop has ended (nothing exceeded τ, or the round limit)."""
+
+    def shown(self) -> tuple[Recorded, ...]:
+        """The demonstrations round ``round`` trains on."""
+        return tuple(d for d in self.demos if d.round < self.round)
+
+    @classmethod
+    def read(cls, store: RunStore, cfg: StreamConfig) -> StreamState:
+        """The state the files describe (nothing yet: round 0); drops trajectory rows of a
+        round that did not finish.
+
+        Raises:
+            CheckpointError: a file is unreadable.
+        """
+        done, rows, stored = store.table("rounds"), store.table("trajectories"), store.arrays("demos")
+        start = len(done)
+        if len(rows) and (rows["round"] >= start).any():
+            store.write("trajectories", rows[rows["round"] < start])
+        demos = ()
+        if stored is not None:
+            keys = sorted({tuple(k) for k in np.stack([stored["round"], stored["pair"],
+                                                       stored["demo"]], 1).tolist()})
+            demos = tuple(_recorded(stored, *key) for key in keys)
+        last = done["requested"].iloc[-1] if start else "-"
+        stopped = start > cfg.rounds or not isinstance(last, str) or not last.strip()
+        return cls(start, demos, stopped)
 
 
-def _save_csv(frame: pd.DataFrame, path: Path) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    frame.to_csv(tmp, index=False)
-    os.replace(tmp, path)
+def _recorded(stored: dict[str, np.ndarray], r: int, pair: int, index: int) -> Recorded:
+    sel = (stored["round"] == r) & (stored["pair"] == pair) & (stored["demo"] == index)
+    return Recorded(r, pair, index, Demonstration(stored["observations"][sel], stored["states"][sel]))
 
 
-def read_demos(folder: Path) -> dict[str, np.ndarray] | None:
-    """The demonstrations recorded in ``folder`` (demos.npz), or None."""
-    path = Path(folder) / "demos.npz"
-    if not path.exists():
-        return None
-    with np.load(path) as data:
-        return {k: data[k] for k in data.files}
+def _save_demos(store: RunStore, demos: Sequence[Recorded]) -> None:
+    if not demos:
+        return
+    n = [len(d.demo.observations) for d in demos]
+    store.save_arrays("demos", {
+        "observations": np.concatenate([d.demo.observations.astype(np.float32) for d in demos]),
+        "states": np.concatenate([d.demo.states.reshape(k, -1) for d, k in zip(demos, n, strict=True)]),
+        "round": np.repeat([d.round for d in demos], n), "pair": np.repeat([d.pair for d in demos], n),
+        "demo": np.repeat([d.index for d in demos], n)})
 
 
-def run_stream(
-    cfg: ExperimentConfig,
-    x0: np.ndarray,
-    oracle: Oracle,
-    folder: Path,
-    seed: int | None = None,
-    on_round: Callable[[StreamRound], None] | None = None,
-) -> list[StreamRound]:
-    """The stream loop (module docstring).
+def stream_round(cfg: ExperimentConfig, x0: np.ndarray, oracle: Oracle, store: RunStore,
+                 state: StreamState, seed: int,
+                 round_metrics: Callable[[StreamRound], dict[str, float]] | None = None,
+                 ) -> tuple[StreamRound, StreamState]:
+    """Run round ``state.round`` (module docstring); its record and the next state."""
+    scfg, r = cfg.stream, state.round
+    shown = state.shown()
+    x = torch.as_tensor(np.concatenate([x0, *(d.demo.observations for d in shown)]), dtype=torch.float32)
+    if store.has_fit(r):  # saved before an interruption
+        fitted = store.load_fit(r, x)
+    else:  # every round trains from the same seed: rounds differ only by their data
+        fitted = fit(cfg, x, seed)
+        store.save_fit(r, fitted)
+    trajs = trajectories(fitted, oracle, scfg, [d.demo for d in shown])
+    exceeding = [k for k, t in enumerate(trajs) if t.exceeds]
+    requested = exceeding if r < scfg.rounds else []
+    earlier = {(d.pair, d.index): d for d in state.demos if d.round == r}
+    new = []
+    for k in requested:
+        pair = trajs[k].pair
+        for d in range(scfg.demos_per_request):
+            new.append(earlier.pop((k, d), None) or Recorded(
+                r, k, d, oracle.demonstrate(pair.i, pair.j, scfg.demo_frames,
+                                            derive_seed(seed, "demo", r, k, d))))
+    for key in earlier:  # recorded before an interruption but not requested again: kept
+        log.warning("round %d: a demonstration recorded before the crash (pair %d, demo %d) was "
+                    "not requested again; kept", r, *key)
+    new = sorted([*new, *earlier.values()], key=lambda d: (d.pair, d.index))
+    _save_demos(store, [*shown, *new])
+    record = StreamRound(r, fitted, trajs, [trajs[k].pair for k in requested], shown, tuple(new))
+    if round_metrics is not None:
+        record.extra = round_metrics(record)
+    write_npz(store.round_dir(r) / "trajectories.npz", {k: v for t in trajs for k, v in t.arrays().items()})
+    store.append("trajectories", [{"round": r, **t.row()} for t in trajs])
+    store.append("rounds", [{"round": r, **record.metrics(),
+                             "requested": " ".join(p.name for p in record.requested)}])
+    log.info("round %d: %s; τ %.3g; %s", r,
+             ", ".join(f"{t.name} {t.max_mf_over_tau:.2f}τ" for t in trajs), fitted.tau,
+             f"requesting {', '.join(p.name for p in record.requested)}" if requested
+             else ("no trajectory exceeds τ" if not exceeding else "round limit reached"))
+    return record, StreamState(r + 1, (*shown, *new), stopped=not requested)
 
-    Continues what an interrupted call left in ``folder``: rounds listed in rounds.csv are not
-    recomputed, and demonstrations recorded in demos.npz are reused, never asked for again (the
-    round in progress is retrained; training is deterministic under the seed).
+
+def run_stream(cfg: ExperimentConfig, x0: np.ndarray, oracle: Oracle, store: RunStore,
+               seed: int | None = None,
+               on_round: Callable[[StreamRound], None] | None = None,
+               round_metrics: Callable[[StreamRound], dict[str, float]] | None = None,
+               ) -> list[StreamRound]:
+    """The stream loop (module docstring), continuing what an interrupted call left in ``store``.
 
     Args:
         cfg: experiment config (model, train, calibration, stream).
         x0: (N, D) the initial training data.
-        oracle: anchors, demonstrations and smoothness figures.
-        folder: where the round files go (created).
+        oracle: anchors, demonstrations and figures of decoded trajectories.
+        store: where the round files go.
         seed: run seed; None uses ``cfg.seed``.
         on_round: called after each round with its record (e.g. to log it).
+        round_metrics: the experiment's own metrics of a round (kept in rounds.csv).
 
     Returns:
         The rounds this call ran, in order.
     """
-    scfg = cfg.stream
     seed = cfg.seed if seed is None else seed
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    pair_list = pairs(len(oracle.anchor_observations()), scfg.cyclic)
-    names = [pair_name(i, j) for i, j in pair_list]
-    rows, round_rows, stored = _read_state(folder)
-    start = len(round_rows)
-    obs: list[np.ndarray] = []
-    states: list[np.ndarray] = []
-    tags: list[np.ndarray] = []  # (F, 3): round, pair, demo
-    earlier: dict[tuple[int, int, int], Demonstration] = {}  # recorded, round not finished
-
-    def add(key: tuple[int, int, int], demo: Demonstration) -> None:  # (round, pair, demo)
-        obs.append(demo.observations.astype(np.float32))
-        states.append(demo.states.reshape(len(demo.observations), -1))
-        tags.append(np.tile(key, (len(demo.observations), 1)))
-
-    if stored is not None:
-        for key in sorted({tuple(t) for t in np.stack([stored["round"], stored["pair"],
-                                                       stored["demo"]], 1).tolist()}):
-            sel = (stored["round"] == key[0]) & (stored["pair"] == key[1]) & (stored["demo"] == key[2])
-            demo = Demonstration(stored["observations"][sel], stored["states"][sel])
-            oracle.replay(demo)
-            if key[0] < start:
-                add(key, demo)
-            else:
-                earlier[key] = demo
-    if start:
-        log.info("rounds 0..%d done in an earlier run, continuing", start - 1)
-        last = round_rows[-1].get("requested")
-        if start > scfg.rounds or not isinstance(last, str) or not last.strip():
-            return []  # the earlier run had stopped: the round limit, or nothing requested
-    rounds: list[StreamRound] = []
-    for r in range(start, scfg.rounds + 1):
-        x = np.concatenate([x0, *obs]) if obs else x0
-        # every round trains from the same seed: rounds differ only by their data
-        fitted = fit(cfg, torch.as_tensor(x, dtype=torch.float32), seed)
-        trajs = trajectories(fitted, oracle, scfg)
-        exceeding = [k for k, t in enumerate(trajs) if t.exceeds]
-        requested = exceeding if r < scfg.rounds else []
-        for k in requested:
-            i, j = pair_list[k]
-            for d in range(scfg.demos_per_request):
-                demo = earlier.pop((r, k, d), None)  # recorded before the crash: not asked again
-                if demo is None:
-                    demo = oracle.demonstrate(i, j, scfg.demo_frames,
-                                              derive_seed(seed, "demo", r, k, d))
-                add((r, k, d), demo)
-        for key in [key for key in earlier if key[0] == r]:  # not requested again: kept anyway
-            log.warning("round %d: a demonstration recorded before the crash (pair %d, demo %d) "
-                        "was not requested again; kept", *key)
-            add(key, earlier.pop(key))
-        n_demos = len(tags)  # one entry per demonstration
-        record = StreamRound(r, fitted, trajs, [names[k] for k in requested], n_demos)
-        _persist(folder, record, obs, states, tags, rows, round_rows)
+    state = StreamState.read(store, cfg.stream)
+    if state.round:
+        log.info("rounds 0..%d done in an earlier run%s", state.round - 1,
+                 "" if state.stopped else ", continuing")
+    rounds = []
+    while not state.stopped:
+        record, state = stream_round(cfg, x0, oracle, store, state, seed, round_metrics)
         rounds.append(record)
-        log.info("round %d: %s; τ %.3g; %s", r,
-                 ", ".join(f"{t.name} {t.max_mf_over_tau:.2f}τ" for t in trajs), fitted.tau,
-                 f"requesting {', '.join(record.requested)}" if requested
-                 else ("no trajectory exceeds τ" if not exceeding else "round limit reached"))
         if on_round is not None:
             on_round(record)
-        if not requested:
-            break
     return rounds
-
-
-def _read_state(folder: Path) -> tuple[list[dict], list[dict], dict[str, np.ndarray] | None]:
-    """trajectories.csv and rounds.csv records and demos.npz of an earlier call (empty if none).
-    Raises `CheckpointError` when a file is unreadable."""
-    tables = []
-    for name in ("trajectories.csv", "rounds.csv"):
-        path = folder / name
-        try:
-            tables.append(pd.read_csv(path).to_dict(orient="records") if path.is_file() else [])
-        except (OSError, ValueError, pd.errors.ParserError):
-            raise CheckpointError(f"{path}: unreadable; move {folder} away to start afresh") from None
-    try:
-        demos = read_demos(folder)
-    except (OSError, ValueError, KeyError, zipfile.BadZipFile):
-        raise CheckpointError(f"{folder / 'demos.npz'}: unreadable; the recorded demonstrations "
-                              f"cannot be reused — move {folder} away to start afresh") from None
-    finished = {row["round"] for row in tables[1]}
-    return [row for row in tables[0] if row["round"] in finished], tables[1], demos
-
-
-def _persist(folder: Path, record: StreamRound, obs, states, tags, rows, round_rows) -> None:
-    """Write the round's files; demonstrations first (they are the costly, acquired data)."""
-    if obs:
-        t = np.concatenate(tags)
-        _save_npz(folder / "demos.npz", observations=np.concatenate(obs),
-                  states=np.concatenate(states), round=t[:, 0], pair=t[:, 1], demo=t[:, 2])
-    sub = folder / f"round-{record.round}"
-    sub.mkdir(exist_ok=True)
-    save_model(record.fit.model, sub / "model.pt",
-               meta={"tau": record.fit.tau, "alpha": record.fit.calibration.alpha})
-    arrays = {}
-    for t in record.trajectories:
-        arrays |= {f"{t.name}_points": t.geodesic.points.numpy(), f"{t.name}_t": t.geodesic.t.numpy(),
-                   f"{t.name}_mf": t.geodesic.mf.numpy(), f"{t.name}_frames": t.frames,
-                   f"{t.name}_frame_t": t.frame_t, f"{t.name}_frame_mf": t.frame_mf}
-    _save_npz(sub / "trajectories.npz", **arrays)
-    rows.extend({"round": record.round, **t.row()} for t in record.trajectories)
-    _save_csv(pd.DataFrame(rows), folder / "trajectories.csv")
-    round_rows.append({"round": record.round, **record.metrics(),
-                       "requested": " ".join(record.requested)})
-    _save_csv(pd.DataFrame(round_rows), folder / "rounds.csv")

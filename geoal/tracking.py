@@ -1,12 +1,12 @@
 """MLflow: the one module of geoal that imports it.
 
 Every call names its run explicitly (`MlflowClient` with a run id): MLflow's active run is
-thread-local and does not reach Prefect's task threads (see DESIGN.md, stack facts).
+thread-local and does not reach Prefect's task threads (docs/ARCHITECTURE.md, stack facts).
 
 Layout in the store: an experiment per config name; a parent run per flow run (the resolved
-config as params and as ``config.yaml``; the comparison's figures, tables and metrics); a child
-run per (strategy, seed), tagged ``strategy`` and ``seed``, with the round metrics at
-step = round, so the UI's compare view overlays the error curves by strategy.
+config as params and as ``config.yaml``; figures, tables and metrics); child runs under it
+(a pool flow's lanes, tagged ``strategy`` and ``seed``) with the round metrics at step = round,
+so the UI's compare view overlays the error curves by strategy.
 
 SQLite under several writers raises "database is locked" now and then: every write retries.
 """
@@ -31,6 +31,7 @@ from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 
 from geoal import settings
+from geoal.errors import TrackingError
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
@@ -53,10 +54,6 @@ def _retry(fn: Callable[..., T]) -> Callable[..., T]:
         raise AssertionError("unreachable")
 
     return wrapped
-
-
-class TrackingError(ValueError):
-    """An MLflow store that cannot be used; the message names it and what to do."""
 
 
 def check_store(uri: str, timeout: float = 5.0) -> None:
@@ -152,12 +149,13 @@ class Tracker:
         return run_id
 
     @_retry
-    def start_child(self, parent_id: str, strategy: str, seed: int) -> str:
-        """A child run of ``parent_id`` for one (strategy, seed) lane."""
+    def start_child(self, parent_id: str, name: str, tags: Mapping[str, str] = (),
+                    role: str = "lane") -> str:
+        """A child run of ``parent_id`` named ``name``, tagged ``geoal.role`` = ``role``."""
         run = self.client.create_run(
-            self.experiment_id, run_name=f"{strategy}-seed{seed}",
-            tags={"mlflow.parentRunId": parent_id, "geoal.role": "lane",
-                  "strategy": strategy, "seed": str(seed)},
+            self.experiment_id, run_name=name,
+            tags={"mlflow.parentRunId": parent_id, "geoal.role": role,
+                  **{k: str(v) for k, v in dict(tags).items()}},
         )
         return run.info.run_id
 
@@ -188,11 +186,6 @@ class Tracker:
         self.client.log_batch(run_id, metrics=batch)
 
     @_retry
-    def log_figure(self, run_id: str, figure, name: str) -> None:
-        """A matplotlib figure as a PNG artifact."""
-        self.client.log_figure(run_id, figure, name, save_kwargs={"dpi": 120})
-
-    @_retry
     def log_frame(self, run_id: str, frame: pd.DataFrame, name: str) -> None:
         """A table as a CSV artifact."""
         with tempfile.TemporaryDirectory() as tmp:
@@ -215,27 +208,30 @@ class Tracker:
         """The steps at which a metric was logged."""
         return {m.step for m in self.client.get_metric_history(run_id, key)}
 
-    def lane_rounds(self) -> pd.DataFrame:
-        """Every finished pool run of the experiment as one table: a row per (parent run,
-        strategy, seed, round) of its lanes, with the parent's config digest and start time,
-        ``test_recon_error`` and the per-region errors
-        (read back from the child runs' metric histories). Empty when there is none."""
+    def child_histories(self, prefix: str, tags: tuple[str, ...] = (), role: str = "lane"
+                        ) -> pd.DataFrame:
+        """The metric histories of every finished child run (``geoal.role`` = ``role``) of every
+        finished parent run of the experiment, as one table: a row per (parent run, child run,
+        step) with parent_run_id, config_digest and start_time of the parent, the child's
+        ``tags`` (as strings), ``step`` and every metric whose key starts with ``prefix``.
+        Empty when there is none."""
         flt = "tags.`geoal.role` = 'parent' and attributes.status = 'FINISHED'"
         rows = []
         for parent in self.client.search_runs([self.experiment_id], filter_string=flt,
                                               max_results=5000):
             for child in self.children(parent.info.run_id):
-                if child.info.status != "FINISHED":
+                if child.info.status != "FINISHED" or child.data.tags.get("geoal.role") != role:
                     continue
-                keys = [k for k in child.data.metrics if k.startswith("test_recon_error")]
-                lane = pd.DataFrame({k: dict(self.metric_history(child.info.run_id, k))
-                                     for k in keys}).rename_axis("round").reset_index()
-                lane.insert(0, "seed", int(child.data.tags["seed"]))
-                lane.insert(0, "strategy", child.data.tags["strategy"])
-                lane.insert(0, "parent_run_id", parent.info.run_id)
-                lane.insert(1, "config_digest", parent.data.tags.get("config_digest", ""))
-                lane.insert(2, "start_time", parent.info.start_time)
-                rows.append(lane)
+                keys = [k for k in child.data.metrics if k.startswith(prefix)]
+                frame = pd.DataFrame({k: dict(self.metric_history(child.info.run_id, k))
+                                      for k in keys}).rename_axis("step").reset_index()
+                head = {"parent_run_id": parent.info.run_id,
+                        "config_digest": parent.data.tags.get("config_digest", ""),
+                        "start_time": parent.info.start_time,
+                        **{t: child.data.tags.get(t, "") for t in tags}}
+                for i, (k, v) in enumerate(head.items()):
+                    frame.insert(i, k, v)
+                rows.append(frame)
         return pd.concat(rows, ignore_index=True) if rows else pd.DataFrame()
 
     def children(self, parent_id: str) -> list:

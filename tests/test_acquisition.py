@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from geoal.acquisition import STRATEGIES, Strategy, get_strategy, register, score_all
-from geoal.config import AcquisitionConfig, ConfigError
+from geoal.config import ConfigError
 
 
 class Analytic:
@@ -130,10 +130,10 @@ def test_mf_diverse_spreads_picks_that_mf_clusters(model):
     hot = torch.tensor([2.5, 2.5]) + 0.02 * torch.randn(60, 2, generator=gen(2))  # high-MF blob
     rest = torch.rand(300, 2, generator=gen(4)) * 4 - 2
     x = torch.cat([hot, rest])
-    cfg = AcquisitionConfig(diverse_radius=0.15, diverse_candidates=10)
     k = 8
-    plain, _ = get_strategy("mf", cfg).select(model, x, k, gen())
-    thin, thin_scores = get_strategy("mf_diverse", cfg).select(model, x, k, gen())
+    plain, _ = get_strategy("mf").select(model, x, k, gen())
+    thin, thin_scores = get_strategy({"name": "mf_diverse", "radius": 0.15, "candidates": 10}
+                                     ).select(model, x, k, gen())
     radius = 0.15 * float(x.var(0, unbiased=False).sum().sqrt())
     assert (plain < 60).all()  # plain MF: every pick in the blob
     d = torch.cdist(x[thin], x[thin])
@@ -172,3 +172,47 @@ def test_registry_names_and_user_strategies(tmp_path, monkeypatch, model, pool):
         assert get_strategy("test-only-first").select(model, pool, 2, gen())[0].tolist() == [0, 1]
     finally:
         STRATEGIES.pop("test-only-first")
+
+
+def test_a_strategy_takes_its_own_typed_parameters(tmp_path, monkeypatch, model, pool):
+    """Parameters given beside the name reach the strategy's Params; a wrong one is one line
+    naming the strategy and the field, and a strategy without parameters refuses any."""
+    (tmp_path / "my_params.py").write_text(
+        "from geoal.acquisition import Strategy\n"
+        "from geoal.config import Strict\n"
+        "class Coordinate(Strategy):\n"
+        "    class Params(Strict):\n"
+        "        column: int = 0\n"
+        "    def score(self, model, x, generator):\n"
+        "        return x[:, self.params.column].double()\n"
+    )
+    monkeypatch.syspath_prepend(str(tmp_path))
+    try:
+        second = get_strategy({"name": "my_params:Coordinate", "column": 1})
+        idx, _ = second.select(model, pool, 3, gen())
+        assert idx.tolist() == torch.argsort(pool[:, 1], descending=True)[:3].tolist()
+        assert get_strategy("my_params:Coordinate").params.column == 0  # the default
+        with pytest.raises(ConfigError, match=r"my_params:Coordinate: colum: Extra inputs"):
+            get_strategy({"name": "my_params:Coordinate", "colum": 1})
+    finally:
+        sys.modules.pop("my_params", None)
+    assert get_strategy({"name": "mf_diverse", "radius": 0.3}).params.radius == 0.3
+    assert get_strategy({"name": "max_loss", "samples": 7}).params.samples == 7
+    with pytest.raises(ConfigError) as info:
+        get_strategy({"name": "mf_diverse", "radius": -1.0})
+    assert str(info.value) == ("acquisition.strategies: mf_diverse: radius: Input should be "
+                               "greater than or equal to 0 (got -1.0)")
+    with pytest.raises(ConfigError, match="mf: radius: Extra inputs are not permitted"):
+        get_strategy({"name": "mf", "radius": 0.1})
+
+
+def test_strategy_parameters_from_yaml_are_checked_before_a_run(tmp_path):
+    from geoal.config import load_config
+    from geoal.experiments import experiment
+
+    path = tmp_path / "c.yaml"
+    path.write_text("name: x\nacquisition:\n  strategies: [mf, {name: mf_diverse, candidates: 0}]\n")
+    cfg = load_config(path)
+    assert cfg.acquisition.strategy_names == ("mf", "mf_diverse")
+    with pytest.raises(ConfigError, match="mf_diverse: candidates: Input should be greater than 0"):
+        experiment(cfg).check()

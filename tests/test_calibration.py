@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import copy
+
 import pytest
 import torch
 from torch.autograd.functional import jacobian as autograd_jacobian
 
 from geoal.config import CalibrationConfig
-from geoal.model import CalibrationError, calibrate_alpha
+from geoal.model import CalibrationError, calibrate_alpha, with_alpha
 
 
 def _max_frobenius(f, z: torch.Tensor) -> float:
@@ -17,19 +19,20 @@ def _max_frobenius(f, z: torch.Tensor) -> float:
 
 
 def test_alpha_calibration_meets_its_tolerance(trained_toy, calibration_config):
+    """The calibrated α meets eq. upal to rtol (Jacobians by torch.autograd), and finding it
+    leaves the model as it was: `with_alpha` applies it to a model the caller owns."""
     result, x = trained_toy
-    model = result.model
+    model = copy.deepcopy(result.model)  # the session's model stays untouched either way
     z = model.encoder_means(x)
     alpha_before = float(model.rbf.alpha)
-    try:
-        cal = calibrate_alpha(model, z, calibration_config)
-        assert cal.residual <= calibration_config.rtol
-        assert float(model.rbf.alpha) == pytest.approx(cal.alpha)
-        jmu, jsig = _max_frobenius(model.decoder_mean, z), _max_frobenius(model.decoder_std, z)
-        assert jmu == pytest.approx(cal.max_jac_mean, rel=1e-5)
-        assert abs(jsig - jmu) <= 1.01 * calibration_config.rtol * jmu
-    finally:
-        model.rbf.alpha.fill_(alpha_before)  # the model is shared by other tests
+    cal = calibrate_alpha(model, z, calibration_config)
+    assert float(model.rbf.alpha) == alpha_before  # not changed by the search
+    assert cal.residual <= calibration_config.rtol
+    model = with_alpha(model, cal.alpha)
+    assert float(model.rbf.alpha) == cal.alpha
+    jmu, jsig = _max_frobenius(model.decoder_mean, z), _max_frobenius(model.decoder_std, z)
+    assert jmu == pytest.approx(cal.max_jac_mean, rel=1e-5)
+    assert abs(jsig - jmu) <= 1.01 * calibration_config.rtol * jmu
 
 
 def test_no_crossing_is_a_clear_error(trained_toy):

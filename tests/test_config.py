@@ -59,7 +59,11 @@ def _write(tmp_path, text: str) -> Path:
         ("name: x\n", ["acquisition.strategies=[mf, mf]"], "strategies must not repeat"),
         ("name: x\n", ["acquisition.k=0"], "acquisition.k: Input should be greater than 0"),
         ("name: x\n", ["acquisition.seeds=[]"], "acquisition.seeds: Tuple should have at least 1"),
-        ("name: x\n", ["flow=robot"], "flow: Input should be 'pool', 'pendulum' or 'panda'"),
+        ("name: x\n", ["data.kind=robot"], "c.yaml: data.kind: unknown experiment 'robot'; known: "),
+        ("name: x\nflow: pool\n", [], "flow is no longer a config key"),
+        ("name: x\nstream: {anchors: [1, 2]}\n", [], "write them as data.anchors"),
+        ("name: x\n", ["acquisition.diverse_radius=0.2"], "[{name: mf_diverse, radius: 0.1}]"),
+        ("name: x\n", ["acquisition.strategies=[{radius: 0.2}]"], "needs a 'name'"),
     ],
 )
 def test_bad_config_names_the_field(tmp_path, text, overrides, needle):

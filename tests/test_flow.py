@@ -11,8 +11,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from geoal.config import AcquisitionConfig, NpzDataConfig, ToyDataConfig
-from geoal.data import load_dataset
+from geoal import report
+from geoal.config import AcquisitionConfig
+from geoal.experiments import experiment
+from geoal.experiments.npz import Npz
+from geoal.experiments.toy import Toy
 from geoal.tracking import Tracker
 from tests.conftest import tiny_config
 
@@ -28,14 +31,14 @@ def flow_runs(prefect_api, tmp_path_factory):
 
     root = tmp_path_factory.mktemp("flow")
     cfg = tiny_config(warmup_steps=100, rbf_steps=100, max_retries=0).model_copy(update={
-        "data": ToyDataConfig(n_train=600, n_test=300, n_pool=300),
+        "data": Toy.Data(n_train=600, n_test=300, n_pool=300),
         "acquisition": AcquisitionConfig(strategies=STRATEGIES, seeds=(0,), k=4, rounds=2),
     })
-    data = load_dataset(cfg)
+    data = experiment(cfg).dataset()
     np.savez(root / "mine.npz", train=data.train, test=data.test, pool=data.pool)
-    user = cfg.model_copy(update={"data": NpzDataConfig(path=str(root / "mine.npz"))})
+    user = cfg.model_copy(update={"data": Npz.Data(path=str(root / "mine.npz"))})
     uri = f"sqlite:///{root / 'store' / 'mlflow.db'}"
-    runs = [pool_active_learning(c.model_dump(mode="json"), uri=uri, outputs=str(root / "out"))
+    runs = [pool_active_learning(c, uri=uri, outputs=str(root / "out"))
             for c in (cfg, user)]
     return cfg, Tracker(cfg.name, uri), *runs
 
@@ -43,7 +46,7 @@ def flow_runs(prefect_api, tmp_path_factory):
 def test_every_lane_logs_every_round(flow_runs):
     cfg, tracker, first, _ = flow_runs
     acq = cfg.acquisition
-    children = tracker.children(first["parent_run_id"])
+    children = tracker.children(first.parent_run_id)
     assert sorted(r.data.tags["strategy"] for r in children) == sorted(STRATEGIES)
     for run in children:
         assert run.info.status == "FINISHED"
@@ -55,15 +58,15 @@ def test_every_lane_logs_every_round(flow_runs):
     # round 0 is one model per seed, shared by every strategy
     round0 = {tracker.metric_history(r.info.run_id, "test_recon_error")[0][1] for r in children}
     assert len(round0) == 1
-    assert tracker.client.get_run(first["parent_run_id"]).info.status == "FINISHED"
+    assert tracker.client.get_run(first.parent_run_id).info.status == "FINISHED"
 
 
 def test_acquired_points_leave_the_pool_once_with_provenance(flow_runs):
     cfg, _, first, _ = flow_runs
     acq = cfg.acquisition
-    data = load_dataset(cfg)
+    data = experiment(cfg).dataset()
     for s in STRATEGIES:
-        got = pd.read_csv(f"{first['out']}/{s}-seed0/acquired.csv")
+        got = pd.read_csv(f"{first.out}/{s}-seed0/acquired.csv")
         assert len(got) == acq.k * acq.rounds and got["pool_index"].is_unique
         assert got.groupby("round").size().to_dict() == {r: acq.k for r in range(acq.rounds)}
         assert set(got["strategy"]) == {s} and set(got["seed"]) == {0}
@@ -74,7 +77,7 @@ def test_acquired_points_leave_the_pool_once_with_provenance(flow_runs):
 
 def test_parent_run_holds_the_comparison(flow_runs):
     cfg, tracker, first, _ = flow_runs
-    folder = tracker.artifact_dir(first["parent_run_id"])
+    folder = tracker.artifact_dir(first.parent_run_id)
     for name in ("error_curves.png", "acquired_points.png", "latent_mf.png"):
         data = (folder / name).read_bytes()
         assert data[:8] == PNG and len(data) > 10_000, name
@@ -86,24 +89,24 @@ def test_parent_run_holds_the_comparison(flow_runs):
     rounds = pd.read_csv(folder / "rounds.csv")
     assert len(rounds) == len(STRATEGIES) * (cfg.acquisition.rounds + 1)
     assert (folder / "config.yaml").read_text().startswith("name: tiny")
-    metrics = tracker.client.get_run(first["parent_run_id"]).data.metrics
+    metrics = tracker.client.get_run(first.parent_run_id).data.metrics
     assert metrics["auc_ratio_random_random"] == pytest.approx(1.0)
     for s in STRATEGIES:
         assert {f"final_error_{s}", f"auc_{s}", f"final_ratio_random_{s}"} <= set(metrics)
-    table = pd.DataFrame(first["comparison"]).set_index("strategy")
+    table = pd.DataFrame(first.tables["comparison"]).set_index("strategy")
     assert table.loc["mf", "auc_mean"] == pytest.approx(metrics["auc_mf"])
 
 
 def test_the_same_seed_acquires_the_same_points(flow_runs):
     """Also: a user's .npz holding the toy arrays gives the toy run's results."""
     _, tracker, first, second = flow_runs
-    assert first["parent_run_id"] != second["parent_run_id"]
+    assert first.parent_run_id != second.parent_run_id
     for s in STRATEGIES:
-        a = pd.read_csv(f"{first['out']}/{s}-seed0/acquired.csv")
-        b = pd.read_csv(f"{second['out']}/{s}-seed0/acquired.csv")
+        a = pd.read_csv(f"{first.out}/{s}-seed0/acquired.csv")
+        b = pd.read_csv(f"{second.out}/{s}-seed0/acquired.csv")
         assert a["pool_index"].tolist() == b["pool_index"].tolist(), s
-    ra = pd.read_csv(f"{first['out']}/rounds.csv")["test_recon_error"]
-    rb = pd.read_csv(f"{second['out']}/rounds.csv")["test_recon_error"]
+    ra = pd.read_csv(f"{first.out}/rounds.csv")["test_recon_error"]
+    rb = pd.read_csv(f"{second.out}/rounds.csv")["test_recon_error"]
     assert ra.tolist() == rb.tolist()
 
 
@@ -123,7 +126,7 @@ def test_run_rejects_an_impossible_budget_before_any_run(tmp_path):
 @pytest.mark.parametrize(("override", "needle"), [
     ("model.x_dim=3", "model.x_dim: the pendulum images have D = 256, got 3"),
     ("model.z_dim=3", "model.z_dim: the pendulum flow draws a 2-D latent map"),
-    ("data.path=x.npz", "data.kind: the pendulum flow needs pendulum data, got 'npz'"),
+    ("data.path=x.npz", "x.npz: no such data file"),  # the npz experiment, pool-based
 ])
 def test_pendulum_run_rejects_a_model_that_does_not_fit_before_any_run(tmp_path, override, needle):
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
@@ -143,8 +146,8 @@ def test_compare_reads_every_finished_run_back_from_mlflow(flow_runs, capsys, mo
     from geoal import cli
 
     cfg, tracker, first, second = flow_runs
-    rounds = tracker.lane_rounds()
-    assert set(rounds["parent_run_id"]) == {first["parent_run_id"], second["parent_run_id"]}
+    rounds = report.lane_rounds(tracker.child_histories(report.ERROR, ("strategy", "seed")))
+    assert set(rounds["parent_run_id"]) == {first.parent_run_id, second.parent_run_id}
     assert len(rounds) == 2 * len(STRATEGIES) * (cfg.acquisition.rounds + 1)
     monkeypatch.setenv("MLFLOW_TRACKING_URI", tracker.uri)
     assert cli.main(["compare", cfg.name]) == 0
@@ -152,6 +155,6 @@ def test_compare_reads_every_finished_run_back_from_mlflow(flow_runs, capsys, mo
     assert "2 finished runs, 2 distinct configs" in out
     row = next(line for line in out.splitlines() if line.startswith("| mf |"))
     cells = [c.strip() for c in row.strip("|").split("|")]
-    own = pd.DataFrame(first["comparison"]).set_index("strategy").loc["mf"]
+    own = pd.DataFrame(first.tables["comparison"]).set_index("strategy").loc["mf"]
     assert cells[1:3] == ["2", "2"]  # runs, lanes
     assert float(cells[3]) == pytest.approx(own["final_mean"], rel=1e-3)  # identical lanes

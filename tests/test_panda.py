@@ -12,11 +12,11 @@ from geoal.data.panda import (
     TARGETS,
     WALL_CENTRE,
     JointScaling,
-    PandaOracle,
     PandaScene,
     reaching_demos,
     solve_ik,
 )
+from geoal.experiments.panda import PandaOracle
 
 
 @pytest.fixture(scope="module")
@@ -123,10 +123,11 @@ def test_playback_measures_a_known_path(scene, demos):
 
 
 def tiny_panda():
-    from geoal.config import ExperimentConfig, ModelConfig, PandaDataConfig, StreamConfig, TrainConfig
+    from geoal.config import ExperimentConfig, ModelConfig, StreamConfig, TrainConfig
+    from geoal.experiments.panda import Panda
 
     return ExperimentConfig(
-        name="tiny-panda", flow="panda", torch_threads=2, data=PandaDataConfig(demos_per_target=5),
+        name="tiny-panda", torch_threads=2, data=Panda.Data(demos_per_target=5),
         model=ModelConfig(x_dim=7, encoder_hidden=64, decoder="residual", decoder_hidden=32,
                           decoder_layers=2, mean_activation="softplus", n_centres=32),
         train=TrainConfig(lr=1e-3, batch_size=150, warmup_steps=300, rbf_steps=100,
@@ -138,31 +139,32 @@ def tiny_panda():
 
 @pytest.fixture(scope="module")
 def panda_run(prefect_api, tmp_path_factory):
-    from flows.panda import panda_stream
+    from flows.stream import stream_active_learning
     from geoal.tracking import Tracker
 
     root = tmp_path_factory.mktemp("panda")
     cfg = tiny_panda()
     uri = f"sqlite:///{root / 'store' / 'mlflow.db'}"
-    result = panda_stream(cfg.model_dump(mode="json"), uri=uri, outputs=str(root / "out"))
+    result = stream_active_learning(cfg, uri=uri, outputs=str(root / "out"))
     return cfg, Tracker(cfg.name, uri), result
 
 
 def test_flow_queries_the_transition_retrains_and_logs_every_round(panda_run):
     cfg, tracker, result = panda_run
-    rounds = result["rounds"]
-    assert tracker.client.get_run(result["parent_run_id"]).info.status == "FINISHED"
+    rounds = result.tables["rounds"]
+    assert tracker.client.get_run(result.parent_run_id).info.status == "FINISHED"
     assert rounds[0]["n_exceeding"] == 1, "the geodesic did not exceed τ at round 0: no query"
     assert len(rounds) == 2 and rounds[0]["n_demonstrations"] == 1
     assert rounds[1]["n_train"] == rounds[0]["n_train"] + cfg.stream.demo_frames
-    keys = ["max_mf_over_tau", "contacts", "penetration", "jerk", "path_length", "dist_to_demos",
+    keys = [f"{m}_A1A2" for m in ("max_mf_over_tau", "contacts", "penetration", "jerk",
+                                  "path_length", "dist_to_demos")] + [
             "naive_contacts", "naive_penetration", "naive_jerk", "naive_path_length",
             "naive_dist_to_demos", "n_demonstrations", "tau"]
     for key in keys:
-        assert [s for s, _ in tracker.metric_history(result["parent_run_id"], key)] == [0, 1], key
-    naive = tracker.metric_history(result["parent_run_id"], "naive_contacts")
+        assert [s for s, _ in tracker.metric_history(result.parent_run_id, key)] == [0, 1], key
+    naive = tracker.metric_history(result.parent_run_id, "naive_contacts")
     assert all(v > 0 for _, v in naive)  # the baseline goes through the wall, every round
-    folder = tracker.artifact_dir(result["parent_run_id"])
+    folder = tracker.artifact_dir(result.parent_run_id)
     for name in ("round-0/latent_mf.png", "round-1/latent_mf.png", "ee_paths.png"):
         assert (folder / name).read_bytes().startswith(b"\x89PNG"), name
     from geoal.data.panda import render_frames

@@ -9,7 +9,8 @@ import multiprocessing
 import pandas as pd
 import pytest
 
-from geoal.config import AcquisitionConfig, RunnerConfig, ToyDataConfig
+from geoal.config import AcquisitionConfig, RunnerConfig
+from geoal.experiments.toy import Toy
 from geoal.tracking import Tracker
 from tests.conftest import tiny_config
 
@@ -23,14 +24,14 @@ def both_runners(prefect_api, tmp_path_factory):
     root = tmp_path_factory.mktemp("parallel")
     cfg = tiny_config(warmup_steps=100, rbf_steps=100, max_retries=0).model_copy(update={
         "name": "parallel", "torch_threads": 1,
-        "data": ToyDataConfig(n_train=600, n_test=300, n_pool=300),
+        "data": Toy.Data(n_train=600, n_test=300, n_pool=300),
         "acquisition": AcquisitionConfig(strategies=("mf", "max_entropy", "random"), seeds=(0, 1),
                                          k=4, rounds=2),
     })
     uri = f"sqlite:///{root / 'mlflow.db'}"
     runners = {"sequential": RunnerConfig(kind="sequential"),
                "dask": RunnerConfig(kind="dask", workers=2)}
-    out = {kind: pool_active_learning(cfg.model_copy(update={"runner": r}).model_dump(mode="json"),
+    out = {kind: pool_active_learning(cfg.model_copy(update={"runner": r}),
                                       uri=uri, outputs=str(root / kind), fresh=True)
            for kind, r in runners.items()}
     # an existing cluster (--dask-address): its workers get the Prefect API from the environment
@@ -43,7 +44,7 @@ def both_runners(prefect_api, tmp_path_factory):
                           dashboard_address=":0") as cluster:
             c = cfg.model_copy(update={"runner": RunnerConfig(kind="dask",
                                                               address=cluster.scheduler_address)})
-            out["address"] = pool_active_learning(c.model_dump(mode="json"), uri=uri,
+            out["address"] = pool_active_learning(c, uri=uri,
                                                   outputs=str(root / "address"), fresh=True)
     return cfg, Tracker(cfg.name, uri), out
 
@@ -51,13 +52,13 @@ def both_runners(prefect_api, tmp_path_factory):
 def test_dask_and_sequential_runs_give_identical_metrics_per_lane(both_runners):
     cfg, _, out = both_runners
     key = ["strategy", "seed", "round"]
-    seq, par, addr = (pd.read_csv(f"{out[k]['out']}/rounds.csv").sort_values(key)
+    seq, par, addr = (pd.read_csv(f"{out[k].out}/rounds.csv").sort_values(key)
                       .reset_index(drop=True)[key + METRICS] for k in ("sequential", "dask", "address"))
     assert len(seq) == 3 * 2 * (cfg.acquisition.rounds + 1)
     pd.testing.assert_frame_equal(seq, par, check_exact=True)
     pd.testing.assert_frame_equal(seq, addr, check_exact=True)
     for lane in ("mf-seed0", "max_entropy-seed1", "random-seed1"):
-        a, b, c = (pd.read_csv(f"{out[k]['out']}/{lane}/acquired.csv")
+        a, b, c = (pd.read_csv(f"{out[k].out}/{lane}/acquired.csv")
                    for k in ("sequential", "dask", "address"))
         pd.testing.assert_frame_equal(a, b, check_exact=True)
         pd.testing.assert_frame_equal(a, c, check_exact=True)
@@ -66,14 +67,14 @@ def test_dask_and_sequential_runs_give_identical_metrics_per_lane(both_runners):
 @pytest.mark.parametrize("kind", ["dask", "address"])
 def test_every_child_run_of_the_dask_runs_is_complete(both_runners, kind):
     cfg, tracker, out = both_runners
-    children = tracker.children(out[kind]["parent_run_id"])
+    children = tracker.children(out[kind].parent_run_id)
     assert len(children) == 6
     for run in children:
         assert run.info.status == "FINISHED"
         for key in METRICS:
             steps = [s for s, _ in tracker.metric_history(run.info.run_id, key)]
             assert steps == list(range(cfg.acquisition.rounds + 1)), key
-    parent = tracker.client.get_run(out[kind]["parent_run_id"])
+    parent = tracker.client.get_run(out[kind].parent_run_id)
     assert parent.info.status == "FINISHED" and "auc_mf" in parent.data.metrics
 
 
@@ -88,7 +89,7 @@ def test_concurrent_writers_lose_no_metric_point(tmp_path):
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     tracker = Tracker("writers", uri)  # the database and experiment exist before the fan-out
     parent = tracker.start_parent("writers", {"n": 1})
-    runs = [tracker.start_child(parent, f"w{i}", i) for i in range(4)]
+    runs = [tracker.start_child(parent, f"w{i}", {"seed": i}) for i in range(4)]
     n = 60
     ctx = multiprocessing.get_context("spawn")
     procs = [ctx.Process(target=_writer, args=(uri, run_id, n)) for run_id in runs]

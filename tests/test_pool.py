@@ -92,7 +92,7 @@ def test_tracker_round_trips_runs_metrics_and_files(tmp_path):
     tr = Tracker("exp", uri)
     assert Tracker("exp", uri).experiment_id == tr.experiment_id  # found, not duplicated
     parent = tr.start_parent("p", {"a": {"b": 1, "c": [1, 2]}, "name": "exp"})
-    child = tr.start_child(parent, "mf", 3)
+    child = tr.start_child(parent, "mf-seed3", {"strategy": "mf", "seed": 3})
     for step in range(4):
         tr.log_metrics(child, {"err": 1.0 / (step + 1), "bad": float("nan")}, step=step)
     tr.end(child)

@@ -20,6 +20,7 @@ import yaml
 
 from geoal.config import AcquisitionConfig, StreamConfig
 from geoal.oracle import Demonstration, Oracle
+from geoal.store import RunStore
 from geoal.tracking import Tracker
 from tests.conftest import tiny_config
 
@@ -152,11 +153,8 @@ class LineOracle:
         x = (1 - t) * self.ends[i] + t * self.ends[j] + 0.02 * rng.normal(size=(n_frames, 2))
         return Demonstration(x.astype(np.float32), t)
 
-    def measure(self, frames: np.ndarray) -> dict[str, float]:
+    def measure(self, frames: np.ndarray, shown=()) -> dict[str, float]:
         return {"max_step": float(np.linalg.norm(np.diff(frames, axis=0), axis=1).max())}
-
-    def replay(self, demo: Demonstration) -> None:
-        pass
 
 
 Oracle.register(LineOracle)
@@ -165,7 +163,8 @@ Oracle.register(LineOracle)
 def test_the_stream_loop_continues_without_asking_for_a_demonstration_twice(toy_data, tmp_path,
                                                                            monkeypatch):
     """Crash after round 1's demonstrations reached demos.npz but before its rounds.csv row:
-    the rerun reuses them (the oracle is not asked again) and ends as the uninterrupted run."""
+    the rerun reuses them (the oracle is not asked again) and its saved model, and ends as the
+    uninterrupted run."""
     import geoal.stream as stream
 
     cfg = tiny_config(warmup_steps=200, rbf_steps=100, max_retries=0).model_copy(update={
@@ -174,39 +173,43 @@ def test_the_stream_loop_continues_without_asking_for_a_demonstration_twice(toy_
     x0 = toy_data.train
     ends = x0[[np.argmin(x0[:, 0]), np.argmax(x0[:, 0])]]
     reference = LineOracle(ends)
-    ref_rounds = stream.run_stream(cfg, x0, reference, tmp_path / "ref")
+    ref_rounds = stream.run_stream(cfg, x0, reference, RunStore(tmp_path / "ref"))
     requested = [len(r.requested) for r in ref_rounds]
     assert requested[0] and requested[1], f"the toy pair must exceed τ in rounds 0, 1: {requested}"
 
-    real_save = stream.save_model
+    real_append = RunStore.append
 
-    def crash_in_round_1(model, path, meta=None):
-        if "round-1" in str(path):
+    def crash_in_round_1(self, name, rows):
+        if name == "rounds" and rows[0]["round"] == 1:
             raise RuntimeError("killed")
-        return real_save(model, path, meta)
+        return real_append(self, name, rows)
 
-    monkeypatch.setattr(stream, "save_model", crash_in_round_1)
+    monkeypatch.setattr(RunStore, "append", crash_in_round_1)
     first = LineOracle(ends)
     with pytest.raises(RuntimeError, match="killed"):
-        stream.run_stream(cfg, x0, first, tmp_path / "crash")
-    monkeypatch.setattr(stream, "save_model", real_save)
+        stream.run_stream(cfg, x0, first, RunStore(tmp_path / "crash"))
+    monkeypatch.setattr(RunStore, "append", real_append)
     folder = tmp_path / "crash"
-    assert stream.read_demos(folder)["round"].max() == 1  # round 1's demonstrations were kept
+    assert RunStore(folder).arrays("demos")["round"].max() == 1  # round 1's demonstrations were kept
     round0 = (folder / "round-0" / "model.pt").stat().st_mtime_ns
+    round1 = (folder / "round-1" / "model.pt").stat().st_mtime_ns
 
     second = LineOracle(ends)
-    stream.run_stream(cfg, x0, second, folder)
+    stream.run_stream(cfg, x0, second, RunStore(folder))
     assert first.calls == requested[0] + requested[1]
     assert second.calls == sum(requested[2:])  # nothing asked twice
     assert (folder / "round-0" / "model.pt").stat().st_mtime_ns == round0
+    assert (folder / "round-1" / "model.pt").stat().st_mtime_ns == round1  # reused, not retrained
+    rows = (pd.read_csv(f / "trajectories.csv")["round"].tolist() for f in (folder, tmp_path / "ref"))
+    assert next(rows) == next(rows)  # the unfinished round's rows were not left twice
     cols = ["round", "tau", "alpha", "n_train", "n_demonstrations", "requested"]
     pd.testing.assert_frame_equal(pd.read_csv(folder / "rounds.csv")[cols],
                                   pd.read_csv(tmp_path / "ref" / "rounds.csv")[cols])
-    got, ref = stream.read_demos(folder), stream.read_demos(tmp_path / "ref")
+    got, ref = RunStore(folder).arrays("demos"), RunStore(tmp_path / "ref").arrays("demos")
     for key in ref:
         np.testing.assert_array_equal(got[key], ref[key])
     third = LineOracle(ends)  # a finished folder: nothing left to do, nothing asked
-    assert stream.run_stream(cfg, x0, third, folder) == [] and third.calls == 0
+    assert stream.run_stream(cfg, x0, third, RunStore(folder)) == [] and third.calls == 0
 
 
 # ----------------------------------------------------------------------------- a pool lane
@@ -219,23 +222,24 @@ def test_a_lane_continues_a_round_whose_points_were_acquired(toy_data, tmp_path,
     import geoal.pool as pool
     from geoal.acquisition import get_strategy
 
+    lane = pool.Lane("mf", 0)
     cfg = tiny_config(warmup_steps=100, rbf_steps=100, max_retries=0).model_copy(update={
         "acquisition": AcquisitionConfig(strategies=("mf",), seeds=(0,), k=5, rounds=3)})
     zero = pool.fit_round(cfg, toy_data, [], 0)
-    strategy = get_strategy("mf", cfg.acquisition)
-    ref = pool.run_lane(cfg, toy_data, strategy, 0, zero, tmp_path / "ref")
+    strategy = get_strategy("mf")
+    ref = pool.run_lane(cfg, toy_data, strategy, lane, zero, RunStore(tmp_path / "ref"))
 
-    real_append = pool._append
+    real_append = RunStore.append
 
-    def crash(lane_dir, name, rows):
-        if name == "rounds.csv" and rows["round"].iloc[0] == 1:
+    def crash(self, name, rows):
+        if name == "rounds" and rows["round"].iloc[0] == 1:
             raise RuntimeError("killed")
-        real_append(lane_dir, name, rows)
+        real_append(self, name, rows)
 
-    monkeypatch.setattr(pool, "_append", crash)
+    monkeypatch.setattr(RunStore, "append", crash)
     with pytest.raises(RuntimeError, match="killed"):
-        pool.run_lane(cfg, toy_data, strategy, 0, zero, tmp_path / "lane")
-    monkeypatch.setattr(pool, "_append", real_append)
+        pool.run_lane(cfg, toy_data, strategy, lane, zero, RunStore(tmp_path / "lane"))
+    monkeypatch.setattr(RunStore, "append", real_append)
     assert pd.read_csv(tmp_path / "lane" / "acquired.csv")["round"].max() == 1
 
     calls = {"fit": 0, "select": 0}
@@ -251,7 +255,7 @@ def test_a_lane_continues_a_round_whose_points_were_acquired(toy_data, tmp_path,
 
     monkeypatch.setattr(pool, "fit_round", counting_fit)
     monkeypatch.setattr(type(strategy), "select", counting_select)
-    got = pool.run_lane(cfg, toy_data, strategy, 0, zero, tmp_path / "lane")
+    got = pool.run_lane(cfg, toy_data, strategy, lane, zero, RunStore(tmp_path / "lane"))
     assert calls == {"fit": 2, "select": 1}  # rounds 2 and 3 trained; round 2 acquired
     cols = ["round", "test_recon_error", "tau", "alpha", "n_train"]
     pd.testing.assert_frame_equal(got[cols], ref[cols])
@@ -270,7 +274,7 @@ def test_a_lane_folder_of_another_lane_is_refused(toy_data, tmp_path):
         lane / "rounds.csv", index=False)
     cfg = tiny_config()
     with pytest.raises(CheckpointError, match="belongs to another lane"):
-        pool.run_lane(cfg, toy_data, get_strategy("mf", cfg.acquisition), 0, None, lane)
+        pool.run_lane(cfg, toy_data, get_strategy("mf"), pool.Lane("mf", 0), None, RunStore(lane))
 
 
 def test_a_stream_that_had_stopped_is_not_continued(toy_data, tmp_path):
@@ -283,4 +287,4 @@ def test_a_stream_that_had_stopped_is_not_continued(toy_data, tmp_path):
                                                                      index=False)
     cfg = tiny_config().model_copy(update={"stream": StreamConfig(rounds=5, cyclic=False)})
     oracle = LineOracle(toy_data.train[:2])
-    assert stream.run_stream(cfg, toy_data.train, oracle, tmp_path) == [] and oracle.calls == 0
+    assert stream.run_stream(cfg, toy_data.train, oracle, RunStore(tmp_path)) == [] and oracle.calls == 0

@@ -7,19 +7,21 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from geoal.config import ExperimentConfig, ModelConfig, PendulumDataConfig, StreamConfig, TrainConfig
-from geoal.data.pendulum import PendulumOracle, angle_difference, recover_angle, render
-from geoal.stream import pair_name, pairs
+from geoal.config import ExperimentConfig, ModelConfig, StreamConfig, TrainConfig
+from geoal.data.pendulum import angle_difference, recover_angle, render
+from geoal.experiments.pendulum import Pendulum, PendulumOracle
+from geoal.store import RunStore
+from geoal.stream import pairs
 from geoal.tracking import Tracker
 
 PAIRS = ("A1A2", "A2A3", "A3A4", "A4A1")
 
 
 def test_pairs_are_consecutive_and_close_the_cycle():
-    assert pairs(4, cyclic=True) == [(0, 1), (1, 2), (2, 3), (3, 0)]
-    assert pairs(4, cyclic=False) == [(0, 1), (1, 2), (2, 3)]
-    assert pairs(2, cyclic=True) == [(0, 1)]  # A2→A1 would repeat A1→A2
-    assert [pair_name(i, j) for i, j in pairs(4, True)] == list(PAIRS)
+    assert [(p.i, p.j) for p in pairs(4, cyclic=True)] == [(0, 1), (1, 2), (2, 3), (3, 0)]
+    assert [(p.i, p.j) for p in pairs(4, cyclic=False)] == [(0, 1), (1, 2), (2, 3)]
+    assert [(p.i, p.j) for p in pairs(2, cyclic=True)] == [(0, 1)]  # A2→A1 would repeat A1→A2
+    assert [p.name for p in pairs(4, True)] == list(PAIRS)
 
 
 def test_oracle_demonstrates_the_shorter_way_within_the_interval():
@@ -53,8 +55,8 @@ def test_smoothness_of_a_clean_rotation_and_of_a_jump():
 def tiny_pendulum(rounds: int = 1) -> ExperimentConfig:
     """The pendulum flow shrunk to about a minute: 3000 images, a small model, 1 retraining."""
     return ExperimentConfig(
-        name="tiny-pendulum", flow="pendulum", torch_threads=2,
-        data=PendulumDataConfig(n_images=3000),
+        name="tiny-pendulum", torch_threads=2,
+        data=Pendulum.Data(n_images=3000),
         model=ModelConfig(x_dim=256, encoder_hidden=128, decoder="residual", decoder_hidden=64,
                           decoder_layers=2, mean_activation="sigmoid", bandwidth="cluster_spread",
                           n_centres=64),
@@ -68,12 +70,12 @@ def tiny_pendulum(rounds: int = 1) -> ExperimentConfig:
 
 @pytest.fixture(scope="module")
 def pendulum_run(prefect_api, tmp_path_factory):
-    from flows.pendulum import pendulum_stream
+    from flows.stream import stream_active_learning
 
     root = tmp_path_factory.mktemp("pendulum")
     cfg = tiny_pendulum()
     uri = f"sqlite:///{root / 'store' / 'mlflow.db'}"
-    result = pendulum_stream(cfg.model_dump(mode="json"), uri=uri, outputs=str(root / "out"))
+    result = stream_active_learning(cfg, uri=uri, outputs=str(root / "out"))
     return cfg, Tracker(cfg.name, uri), result
 
 
@@ -81,8 +83,8 @@ def test_flow_queries_retrains_and_logs_every_round(pendulum_run):
     """Round 0 must find a pair above τ (the 30° gaps of R1 ∪ R2 are crossed by A2→A3 and
     A4→A1); its demonstrations join round 1's data, and every metric is logged per round."""
     cfg, tracker, result = pendulum_run
-    rounds = result["rounds"]
-    run = tracker.client.get_run(result["parent_run_id"])
+    rounds = result.tables["rounds"]
+    run = tracker.client.get_run(result.parent_run_id)
     assert run.info.status == "FINISHED"
     first = rounds[0]
     assert first["n_exceeding"] >= 1, "no trajectory exceeded τ at round 0: nothing to query"
@@ -93,30 +95,26 @@ def test_flow_queries_retrains_and_logs_every_round(pendulum_run):
     keys = ["n_demonstrations", "tau", "alpha"] + [
         f"{m}_{p}" for p in PAIRS for m in ("max_mf_over_tau", "max_angle_jump", "max_frame_distance")]
     for key in keys:
-        hist = tracker.metric_history(result["parent_run_id"], key)
+        hist = tracker.metric_history(result.parent_run_id, key)
         assert [s for s, _ in hist] == [0, 1], key
         assert [v for _, v in hist] == pytest.approx([r[key] for r in rounds]), key
     # the exceed decision is exactly max MF / τ > 1
-    for row in result["trajectories"]:
+    for row in result.tables["trajectories"]:
         assert row["exceeds"] == (row["max_mf_over_tau"] > 1.0)
 
 
 def test_flow_keeps_every_demonstration_with_its_provenance(pendulum_run):
-    from pathlib import Path
-
-    from geoal.stream import read_demos
-
     cfg, _, result = pendulum_run
-    demos = read_demos(Path(result["out"]))
-    requested = result["rounds"][0]["requested"].split()
+    demos = RunStore(result.out).arrays("demos")
+    requested = result.tables["rounds"][0]["requested"].split()
     assert len(demos["observations"]) == len(requested) * cfg.stream.demo_frames
     assert set(demos["round"].tolist()) == {0}
-    anchors = np.asarray(cfg.stream.anchors)
+    anchors = np.asarray(cfg.data.anchors)
     for k in np.unique(demos["pair"]):
-        i, j = pairs(len(anchors), cfg.stream.cyclic)[k]
-        assert pair_name(i, j) in requested
+        pair = pairs(len(anchors), cfg.stream.cyclic)[k]
+        assert pair.name in requested
         angles = demos["states"][demos["pair"] == k, 0]
-        assert angles[0] == pytest.approx(anchors[i]) and angles[-1] == pytest.approx(anchors[j])
+        assert angles[0] == pytest.approx(anchors[pair.i]) and angles[-1] == pytest.approx(anchors[pair.j])
     # each stored image is its stored angle's rendering plus noise
     residual = demos["observations"] - render(demos["states"][:, 0])
     assert residual.std() < 0.05
@@ -124,8 +122,8 @@ def test_flow_keeps_every_demonstration_with_its_provenance(pendulum_run):
 
 def test_flow_logs_the_three_figures_per_round(pendulum_run):
     _, tracker, result = pendulum_run
-    folder = tracker.artifact_dir(result["parent_run_id"])
-    for r in range(len(result["rounds"])):
+    folder = tracker.artifact_dir(result.parent_run_id)
+    for r in range(len(result.tables["rounds"])):
         for name in ("latent_mf.png", "strips.png", "mf_profiles.png"):
             data = (folder / f"round-{r}" / name).read_bytes()
             assert data.startswith(b"\x89PNG\r\n\x1a\n") and len(data) > 5000, name

@@ -29,9 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from geoal.config import ExperimentConfig, check_stream_model
-from geoal.data import DataError
-from geoal.oracle import Demonstration, Oracle
+from geoal.errors import DataError
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # offscreen rendering on a machine without a screen
 log = logging.getLogger(__name__)
@@ -296,7 +294,7 @@ def demonstrate(
     return PandaDemo(track(scene, cartesian_path(via, minimum_jerk(n)), q0), target, rate_hz)
 
 
-# ----------------------------------------------------------------------------- data and oracle
+# ----------------------------------------------------------------------------- data
 
 
 class JointScaling:
@@ -304,10 +302,10 @@ class JointScaling:
 
     With ``lower``, ``upper`` the joint limits every configuration maps into [0.1, 0.9], where a
     softplus mean can represent it without reaching its flat end near 0. The Panda flow uses the
-    range of the reaching demonstrations instead (`PandaOracle`): the limits leave the data a
-    variance of 0.003 per input, and training on that failed (reconstruction MSE 0.021,
-    measured); a transition beyond that range still maps to positive inputs unless it leaves it
-    by more than 1/8 of its span.
+    range of the reaching demonstrations instead (`geoal.experiments.panda.PandaOracle`): the
+    limits leave the data a variance of 0.003 per input, and training on that failed
+    (reconstruction MSE 0.021, measured); a transition beyond that range still maps to positive
+    inputs unless it leaves it by more than 1/8 of its span.
     """
 
     def __init__(self, lower: np.ndarray, upper: np.ndarray, min_span: float = 0.2):
@@ -340,69 +338,6 @@ def reaching_demos(
     return demos
 
 
-class PandaOracle(Oracle):
-    """The robot experiment's world for `geoal.stream`: anchors are the two reaching end poses
-    (the mean final configuration of each target's demonstrations), a demonstration is the
-    transition over the wall, and a decoded trajectory is judged by playing it back.
-
-    Args:
-        scene: the MuJoCo scene.
-        demos: the reaching demonstrations (the training data).
-        seconds: duration over which a decoded trajectory is played back (for the jerk).
-    """
-
-    def __init__(self, scene: PandaScene, demos: list[PandaDemo], seconds: float = 2.0):
-        self.scene = scene
-        shown = np.concatenate([d.q for d in demos])  # (N, 7)
-        self.scaling = JointScaling(shown.min(0), shown.max(0))
-        self.seconds = seconds
-        self.rate_hz = demos[0].rate_hz
-        self.names = list(TARGETS)
-        self.ends = np.stack([np.mean([d.q[-1] for d in demos if d.target == t], 0)
-                              for t in self.names])  # (2, 7)
-        self.demonstrated = [d.q for d in demos]  # every configuration shown so far
-        self._shown_ee: tuple[int, np.ndarray] | None = None  # (len(demonstrated), EE points)
-
-    def anchor_observations(self) -> np.ndarray:
-        return self.scaling.to_x(self.ends)
-
-    def demonstrate(self, i: int, j: int, n_frames: int, seed: int) -> Demonstration:
-        """The transition from target i's end pose to target j, over the wall, n_frames samples
-        at the demonstrator's rate."""
-        rng = np.random.default_rng(seed)
-        via = transition_via(self.scene, self.names[i], self.names[j], rng)
-        demo = demonstrate(self.scene, via, self.ends[i], (n_frames - 1) / self.rate_hz,
-                           self.rate_hz, f"{self.names[i]}->{self.names[j]}")
-        self.demonstrated.append(demo.q)
-        return Demonstration(self.scaling.to_x(demo.q), demo.q)
-
-    def replay(self, demo: Demonstration) -> None:
-        self.demonstrated.append(np.asarray(demo.states, dtype=np.float64))
-
-    def _shown_points(self) -> np.ndarray:
-        """End-effector positions of every 20th configuration shown so far, recomputed only
-        when a demonstration was added: (M, 3)."""
-        if self._shown_ee is None or self._shown_ee[0] != len(self.demonstrated):
-            points = self.scene.ee_path(np.concatenate(self.demonstrated)[::20])
-            self._shown_ee = (len(self.demonstrated), points)
-        return self._shown_ee[1]
-
-    def measure(self, frames: np.ndarray) -> dict[str, float]:
-        """Play decoded frames (F, 7) back kinematically: collision figures, ``jerk`` (joint
-        space, RMS of d³q/dt³ with the frames spread over ``seconds``, rad/s³), ``path_length``
-        (end effector, m), ``dist_to_demos`` (mean distance of the end effector to the nearest
-        demonstrated end-effector position, m)."""
-        q = self.scaling.to_q(frames)
-        ee = self.scene.ee_path(q)
-        dt = self.seconds / (len(q) - 1)
-        third = np.diff(q, n=3, axis=0) / dt**3 if len(q) > 3 else np.zeros((1, 7))
-        shown = self._shown_points()  # (M, 3)
-        near = np.sqrt(((ee[:, None] - shown[None]) ** 2).sum(-1)).min(1)
-        return {**self.scene.check_path(q), "jerk": float(np.sqrt((third**2).sum(1).mean())),
-                "path_length": float(np.linalg.norm(np.diff(ee, axis=0), axis=1).sum()),
-                "dist_to_demos": float(near.mean())}
-
-
 def render_frames(scene: PandaScene, qs: np.ndarray, n: int = 5, height: int = 240,
                   width: int = 320) -> list[np.ndarray] | None:
     """n offscreen frames (H, W, 3) uint8 evenly along a joint path (T, 7), or None (with a
@@ -425,8 +360,3 @@ def render_frames(scene: PandaScene, qs: np.ndarray, n: int = 5, height: int = 2
     finally:
         renderer.close()
     return frames
-
-
-def check_panda(cfg: ExperimentConfig) -> None:
-    """What the Panda flow rejects before anything starts. Raises `ConfigError`."""
-    check_stream_model(cfg, "panda", len(JOINTS), f"the Panda has {len(JOINTS)} joints")

@@ -14,9 +14,10 @@ Noise (`add_noise`): i.i.d. Gaussian, σ = 0.05 (paper), then **clipped to [0, 1
 images. Clipping is not in the paper; it biases the background up by about σ/sqrt(2π) ≈ 0.02
 (half of the background noise is cut at 0).
 
-The oracle `demonstrate(θ0, θ1)` stands in for asking a person to demonstrate a movement: the
-angles follow a minimum-jerk time law θ(s) = θ0 + Δ (10s³ − 15s⁴ + 6s⁵) (rest to rest), the
-shorter way round unless told otherwise, rendered with the data set's noise.
+The demonstrator `demonstrate(θ0, θ1)` stands in for asking a person to demonstrate a movement
+(`geoal.experiments.pendulum` makes it the experiment's oracle): the angles follow a minimum-jerk
+time law θ(s) = θ0 + Δ (10s³ − 15s⁴ + 6s⁵) (rest to rest), the shorter way round unless told
+otherwise, rendered with the data set's noise.
 """
 
 from __future__ import annotations
@@ -25,9 +26,6 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
-
-from geoal.config import ExperimentConfig, check_stream_model
-from geoal.oracle import Demonstration, Oracle
 
 SIZE = 16
 """Image side in pixels (images are SIZE × SIZE, flattened to SIZE² values)."""
@@ -133,41 +131,3 @@ def angle_difference(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Signed smallest difference a − b in degrees, in (−180, 180]."""
     d = np.mod(np.asarray(a) - np.asarray(b) + 180.0, 360.0) - 180.0
     return np.where(d == -180.0, 180.0, d)
-
-
-class PendulumOracle(Oracle):
-    """The pendulum experiment's world: anchors A1… at given angles, demonstrations by
-    `demonstrate` (the shorter way round), and smoothness read off decoded images.
-
-    Args:
-        anchors_deg: anchor angles (paper: 40, 120, 200, 280).
-        pixel_noise: noise of the demonstrations (the data set's).
-    """
-
-    def __init__(self, anchors_deg: tuple[float, ...], pixel_noise: float = 0.05):
-        self.anchors_deg = tuple(float(a) for a in anchors_deg)
-        self.pixel_noise = pixel_noise
-
-    def anchor_observations(self) -> np.ndarray:
-        """Clean images of the anchors: (A, 256)."""
-        return render(np.asarray(self.anchors_deg))
-
-    def demonstrate(self, i: int, j: int, n_frames: int, seed: int) -> Demonstration:
-        """The movement A_i → A_j, the shorter way round, with the data set's noise."""
-        demo = demonstrate(self.anchors_deg[i], self.anchors_deg[j], n_frames,
-                           pixel_noise=self.pixel_noise, seed=seed)
-        return Demonstration(demo.images, demo.angles[:, None])
-
-    def measure(self, frames: np.ndarray) -> dict[str, float]:
-        """``max_angle_jump``: the largest change of the decoded angle (`recover_angle`) between
-        consecutive frames, degrees; ``max_frame_distance``: the largest L2 distance between
-        consecutive decoded images. Frames (F, 256), F ≥ 2."""
-        angles = recover_angle(frames)
-        jumps = np.abs(angle_difference(angles[1:], angles[:-1]))
-        steps = np.linalg.norm(np.diff(frames, axis=0), axis=1)
-        return {"max_angle_jump": float(jumps.max()), "max_frame_distance": float(steps.max())}
-
-
-def check_pendulum(cfg: ExperimentConfig) -> None:
-    """What the pendulum flow rejects before anything starts. Raises `ConfigError`."""
-    check_stream_model(cfg, "pendulum", SIZE * SIZE, f"the pendulum images have D = {SIZE * SIZE}")

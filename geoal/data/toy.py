@@ -21,10 +21,9 @@ Sizes as in the paper: 3.3·10³ training, 2·10³ test, 2·10³ pool points.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from pathlib import Path
-
 import numpy as np
+
+from geoal.data.dataset import Dataset
 
 REST, MISSING, TRANSITION = 0, 1, 2
 REGION_NAMES = {REST: "rest", MISSING: "missing", TRANSITION: "transition"}
@@ -35,27 +34,6 @@ _GAP = (0.35 * np.pi, 0.65 * np.pi)
 CLUSTERS = np.array([[2.0, 1.0], [6.0, 1.0]])
 _CLUSTER_STD = 0.2
 _TRANSITION_X = (2.5, 5.5)
-
-
-class DataError(ValueError):
-    """Data that cannot be used; the message names the file or array and what to do."""
-
-
-@dataclass(frozen=True)
-class Dataset:
-    """Training, test and pool arrays, (N, D) float32, with optional region labels (N,)."""
-
-    train: np.ndarray
-    test: np.ndarray
-    pool: np.ndarray
-    train_region: np.ndarray | None = None
-    test_region: np.ndarray | None = None
-    pool_region: np.ndarray | None = None
-
-    @property
-    def dim(self) -> int:
-        """Observation dimension D."""
-        return int(self.train.shape[1])
 
 
 def _sample(n: int, weights: np.ndarray, noise: float, with_gap: bool, rng: np.random.Generator):
@@ -98,56 +76,4 @@ def make_toy(
     train, train_r = _sample(n_train, train_w, noise, with_gap=True, rng=rng)
     test, test_r = _sample(n_test, full, noise, with_gap=False, rng=rng)
     pool, pool_r = _sample(n_pool, full, noise, with_gap=False, rng=rng)
-    return Dataset(train, test, pool, train_r, test_r, pool_r)
-
-
-def load_npz(path: str | Path, x_dim: int | None = None) -> Dataset:
-    """A user's own data: an .npz holding float arrays ``train``, ``test``, ``pool`` of shape (N, D).
-
-    Args:
-        path: the .npz file.
-        x_dim: the model's observation dimension, if it must match.
-
-    Raises:
-        DataError: missing or unreadable file, missing array, wrong shape or type, non-finite
-            values, mismatched D — one message each, naming the cause and the fix.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise DataError(f"{path}: no such data file; pass an existing .npz with --set data.path=FILE")
-    try:
-        with np.load(path, allow_pickle=False) as npz:
-            arrays = {k: npz[k] for k in npz.files}
-    except Exception as err:  # noqa: BLE001 — unreadable for whatever reason
-        raise DataError(
-            f"{path}: not a readable .npz file ({err.__class__.__name__}); "
-            "write it with numpy.savez(path, train=..., test=..., pool=...)"
-        ) from None
-    out = {}
-    for name in ("train", "test", "pool"):
-        if name not in arrays:
-            raise DataError(
-                f"{path}: missing array '{name}' (has: {', '.join(sorted(arrays)) or 'none'}); "
-                "the file needs float arrays train, test and pool of shape (N, D)"
-            )
-        a = arrays[name]
-        if a.ndim != 2 or a.shape[0] == 0 or not np.issubdtype(a.dtype, np.number):
-            raise DataError(
-                f"{path}: array '{name}' has shape {a.shape} and dtype {a.dtype}; "
-                "expected a non-empty numeric (N, D) array"
-            )
-        if not np.isfinite(a).all():
-            bad = int((~np.isfinite(a)).any(1).sum())
-            raise DataError(
-                f"{path}: array '{name}' has {bad} rows with NaN or inf; remove or impute them"
-            )
-        out[name] = a.astype(np.float32)
-    dims = {k: v.shape[1] for k, v in out.items()}
-    if len(set(dims.values())) > 1:
-        raise DataError(f"{path}: arrays disagree on D ({dims}); all three need the same columns")
-    if x_dim is not None and dims["train"] != x_dim:
-        raise DataError(
-            f"{path}: the data have D = {dims['train']} columns but model.x_dim = {x_dim}; "
-            f"set --set model.x_dim={dims['train']}"
-        )
-    return Dataset(out["train"], out["test"], out["pool"])
+    return Dataset(train, test, pool, train_r, test_r, pool_r, region_names=REGION_NAMES)

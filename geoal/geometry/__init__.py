@@ -1,7 +1,8 @@
 """Riemannian geometry of a latent space under a differentiable map f: (B, d) → (B, D).
 
-Imports torch only (and scipy for the graph solver). Public API (stable names, see DESIGN.md):
-    jacobian, metric_tensor, log_magnification_factor, magnification_factor   (metric.py)
+Imports torch only (and scipy for the graph solver). Public API (stable names, see docs/ARCHITECTURE.md):
+    jacobian, metric_tensor, log_magnification_factor, magnification_factor,
+    log_mf_grid                                                               (metric.py)
     curve_length, curve_energy, resample                                      (curve.py)
     geodesic, Geodesic, GeodesicOptions, GeodesicError                        (geodesic.py)
 """
@@ -12,6 +13,7 @@ from geoal.geometry.metric import (
     half_logdet_of_jacobian,
     jacobian,
     log_magnification_factor,
+    log_mf_grid,
     magnification_factor,
     metric_tensor,
 )
@@ -22,6 +24,7 @@ __all__ = [
     "metric_tensor",
     "log_magnification_factor",
     "magnification_factor",
+    "log_mf_grid",
     "curve_length",
     "curve_energy",
     "resample",

@@ -30,14 +30,11 @@ from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 from torch import nn
 
+from geoal.errors import GeodesicError
 from geoal.geometry.curve import curve_energy, resample, segment_lengths, straight_line
 from geoal.geometry.metric import METRIC_EPS, Map, log_magnification_factor
 
 METHODS = ("graph+discrete", "discrete", "nn", "graph")
-
-
-class GeodesicError(RuntimeError):
-    """A geodesic that cannot be computed (e.g. start and end not connected in the graph)."""
 
 
 @dataclass(frozen=True)

@@ -125,3 +125,30 @@ def log_magnification_factor(
 def magnification_factor(f: Map, z: torch.Tensor, **kwargs) -> torch.Tensor:
     """MF(z) = sqrt(det G(z)) (paper eq. acqfct): exp of `log_magnification_factor`, (B,)."""
     return torch.exp(log_magnification_factor(f, z, **kwargs))
+
+
+@torch.no_grad()
+def log_mf_grid(
+    f: Map, latents: torch.Tensor, n: int = 200, pad: float = 0.25
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """log MF of ``f`` on a square n × n grid over the latents' bounding box (2-D latents), the
+    box padded by ``pad`` of its larger side on every side — the paper's MF maps.
+
+    Args:
+        f: the map (B, 2) → (B, D).
+        latents: (N, 2) points whose bounding box the grid covers.
+        n: grid points per axis.
+        pad: padding as a fraction of the box's larger side.
+
+    Returns:
+        xs (n,), ys (n,), and log MF (n, n) with rows along ys (``log_mf[i, j]`` at (xs[j], ys[i])).
+    """
+    lo, hi = latents.min(0).values, latents.max(0).values
+    span = (hi - lo).max()
+    mid = 0.5 * (lo + hi)
+    lo, hi = mid - (0.5 + pad) * span, mid + (0.5 + pad) * span
+    xs = torch.linspace(float(lo[0]), float(hi[0]), n)
+    ys = torch.linspace(float(lo[1]), float(hi[1]), n)
+    gy, gx = torch.meshgrid(ys, xs, indexing="ij")
+    grid = torch.stack([gx.flatten(), gy.flatten()], 1)  # (n·n, 2), y outer
+    return xs, ys, log_magnification_factor(f, grid).view(n, n)

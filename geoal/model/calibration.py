@@ -15,18 +15,16 @@ trained σ at the data least.
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass, field
 
 import torch
 
 from geoal.config import CalibrationConfig
+from geoal.errors import CalibrationError
 from geoal.geometry import jacobian
 from geoal.model.iwae import IWAE
-
-
-class CalibrationError(RuntimeError):
-    """No α on the scanned grid satisfies eq. upal."""
 
 
 @dataclass(frozen=True)
@@ -34,7 +32,7 @@ class AlphaCalibration:
     """Result of `calibrate_alpha`."""
 
     alpha: float
-    """The calibrated α (set on the model)."""
+    """The calibrated α, as the model's float32 parameter holds it (`with_alpha` sets it)."""
     residual: float
     """|max‖J_σ‖ − max‖J_μ‖| / max‖J_μ‖ at ``alpha``."""
     max_jac_mean: float
@@ -57,8 +55,11 @@ def _max_jac_norm(f, z: torch.Tensor) -> float:
 def calibrate_alpha(model: IWAE, z_train: torch.Tensor, cfg: CalibrationConfig) -> AlphaCalibration:
     """Find α with max‖J_σ‖ = max‖J_μ‖ over ``z_train`` to relative tolerance ``cfg.rtol``.
 
+    The scan runs on a copy of the model: ``model`` is left as it was; `with_alpha` applies the
+    result.
+
     Args:
-        model: a trained IWAE in ``rbf`` variance mode. Its ``rbf.alpha`` is set to the result.
+        model: a trained IWAE in ``rbf`` variance mode (not changed).
         z_train: (N, d) encoder means of the training data.
         cfg: grid and tolerance.
 
@@ -70,13 +71,14 @@ def calibrate_alpha(model: IWAE, z_train: torch.Tensor, cfg: CalibrationConfig) 
     """
     if model.variance != "rbf":
         raise ValueError("calibrate_alpha needs the RBF variance: call switch_to_rbf first")
-    rbf = model.rbf
+    work = copy.deepcopy(model)
+    rbf = work.rbf
     alpha_trained = float(rbf.alpha)
-    target = _max_jac_norm(model.decoder_mean, z_train)
+    target = _max_jac_norm(work.decoder_mean, z_train)
 
     def jsig(log_alpha: float) -> float:
         rbf.alpha.fill_(math.exp(log_alpha))
-        return _max_jac_norm(model.decoder_std, z_train)
+        return _max_jac_norm(work.decoder_std, z_train)
 
     logs = torch.linspace(math.log(cfg.alpha_min), math.log(cfg.alpha_max), cfg.n_grid).tolist()
     values = [jsig(a) for a in logs]
@@ -84,7 +86,6 @@ def calibrate_alpha(model: IWAE, z_train: torch.Tensor, cfg: CalibrationConfig) 
     sign = [v - target for v in values]
     brackets = [(i, i + 1) for i in range(len(logs) - 1) if (sign[i] > 0) != (sign[i + 1] > 0)]
     if not brackets:
-        rbf.alpha.fill_(alpha_trained)
         peak_a, peak_v = max(grid, key=lambda p: p[1])
         raise CalibrationError(
             f"no α in [{cfg.alpha_min:g}, {cfg.alpha_max:g}] makes max‖J_σ‖ equal max‖J_μ‖ = "
@@ -105,7 +106,7 @@ def calibrate_alpha(model: IWAE, z_train: torch.Tensor, cfg: CalibrationConfig) 
         else:
             hi = mid
     rbf.alpha.fill_(math.exp(mid))
-    alpha = float(rbf.alpha)  # the value the model holds (float32)
+    alpha = float(rbf.alpha)  # the value a float32 parameter holds
     return AlphaCalibration(
         alpha=alpha,
         residual=abs(value - target) / target,
@@ -115,3 +116,11 @@ def calibrate_alpha(model: IWAE, z_train: torch.Tensor, cfg: CalibrationConfig) 
         n_crossings=len(brackets),
         grid=grid,
     )
+
+
+def with_alpha(model: IWAE, alpha: float) -> IWAE:
+    """``model`` with its RBF bandwidth scale set to ``alpha`` (in place; returns the model).
+
+    For the model a caller owns, e.g. the one `geoal.fit.fit` just trained."""
+    model.rbf.alpha.fill_(alpha)
+    return model

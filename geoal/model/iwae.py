@@ -17,13 +17,10 @@ import torch
 from torch import nn
 
 from geoal.config import ModelConfig
+from geoal.errors import CheckpointError
 from geoal.model.bound import iwae_bound, log_normal_diag, log_standard_normal
 from geoal.model.networks import DecoderMean, Encoder
 from geoal.model.rbf import RBFPrecision
-
-
-class CheckpointError(ValueError):
-    """A model file that cannot be loaded; the message names the file and what to do."""
 
 
 class IWAE(nn.Module):

@@ -1,0 +1,88 @@
+"""The stream-based active-learning flow (paper Sections pendulum_experiment, robot_experiment),
+for every stream experiment (pendulum, Panda, or a plugin's).
+
+    initial data → round 0: train → α → τ → geodesics between the anchors, MF along them
+    → a demonstration of every pair whose MF exceeds τ → retrain → … (`geoal.stream`)
+
+One MLflow parent run per flow run; its metrics are logged at step = round (`geoal.stream`'s
+rounds.csv columns: the fit's, max_mf_over_tau_<pair>, the oracle's figures per pair,
+n_demonstrations, n_exceeding, the experiment's extras); each round's figures under
+``round-<r>/``, the run's figures and files at the end. Files: ``outputs/<name>/<parent run id>/``.
+"""
+
+from __future__ import annotations
+
+import logging
+
+from prefect import flow, task
+from prefect.cache_policies import NO_CACHE
+from prefect.task_runners import ThreadPoolTaskRunner
+
+from flows.common import RunResult, backfill, close_run, open_run, publish, setup
+from geoal.config import ExperimentConfig
+from geoal.experiments import experiment
+from geoal.store import RunStore
+from geoal.stream import StreamRound, run_stream
+from geoal.tracking import Tracker
+
+log = logging.getLogger("geoal.flows.stream")
+
+COLUMNS = ("round", "pair", "max_mf_over_tau", "exceeds")
+"""The trajectories' columns the command line prints first (the oracle's figures follow)."""
+_INTERNAL = ("max_mf", "length", "mf_spacing", "geodesic_seconds")
+
+
+@task(cache_policy=NO_CACHE, task_run_name="stream-seed{config.seed}")
+def stream_task(config: ExperimentConfig, folder: str, uri: str, run_id: str) -> str:
+    """The stream loop, each round logged to the parent run as it finishes; then the run's
+    figures and files."""
+    cfg = setup(config)
+    exp, store, tracker = experiment(cfg), RunStore(folder), Tracker(config.name, uri)
+    logged = tracker.steps(run_id, "n_demonstrations")
+
+    def on_round(record: StreamRound) -> None:
+        tracker.log_metrics(run_id, record.metrics(), step=record.round)
+        logged.add(record.round)
+        publish(tracker, run_id, exp.round_figures(record), store.round_dir(record.round),
+                f"round-{record.round}")
+
+    run_stream(cfg, exp.initial_data(), exp.oracle, store, cfg.seed, on_round, exp.round_metrics)
+    rounds = store.table("rounds")
+    backfill(tracker, run_id, rounds, logged)
+    for name in ("rounds.csv", "trajectories.csv", "demos.npz"):
+        if (store.folder / name).exists():
+            tracker.log_file(run_id, store.folder / name)
+    publish(tracker, run_id, exp.final_figures(store, int(rounds["round"].max())), store.folder)
+    return folder
+
+
+@flow(name="stream-active-learning", task_runner=ThreadPoolTaskRunner(max_workers=1))
+def stream_active_learning(config: ExperimentConfig, uri: str | None = None,
+                           outputs: str | None = None, fresh: bool = False) -> RunResult:
+    """Stream-based active learning on a stream experiment.
+
+    Args:
+        config: the experiment config (a stream experiment: pendulum, panda, or a plugin's).
+        uri: MLflow tracking URI; None uses the project's store (or ``MLFLOW_TRACKING_URI``).
+        outputs: root of the output folders; None uses the project's ``outputs/``.
+        fresh: start a new run even if an unfinished run of this config exists (otherwise it
+            is continued).
+    """
+    cfg = setup(config)
+    experiment(cfg).check()
+    tracker, run = open_run(cfg, "stream", uri, outputs, fresh=fresh)
+    log.info("parent run %s: up to %d retrainings → %s", run.parent_run_id, cfg.stream.rounds,
+             run.path)
+    ok = False
+    try:
+        folder = RunStore(stream_task.submit(cfg, str(run.path), tracker.uri,
+                                             run.parent_run_id).result())
+        tables = {name: folder.table(name).to_dict(orient="records")
+                  for name in ("rounds", "trajectories")}
+        ok = True
+    finally:
+        close_run(tracker, run, ok)
+    extra = [c for c in (tables["trajectories"][0] if tables["trajectories"] else {})
+             if c not in (*COLUMNS, *_INTERNAL)]
+    return RunResult(run.parent_run_id, tracker.experiment_id, str(run.path), run.resumed,
+                     tables, "trajectories", (*COLUMNS, *extra))

@@ -1,0 +1,172 @@
+"""The files of a run, and the one way they are written: atomically (a temporary sibling, then
+``os.replace``), so a crash leaves every file either as it was or complete.
+
+A loop's folder (`RunStore`) holds:
+    <table>.csv          round tables, appended one round at a time (rounds.csv, acquired.csv,
+                         trajectories.csv)
+    <name>.npz           arrays (demos.npz: every demonstration recorded)
+    round-<r>/           a round's fit: model.pt, then metrics.json (a folder with both is
+                         complete) and the round's own arrays and figures
+Which rounds are done, and what the round in progress saved, is read back from these files —
+the resume state of `geoal.pool` and `geoal.stream` (docs/ARCHITECTURE.md, "Resume").
+
+No MLflow or Prefect here.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import zipfile
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import BinaryIO
+
+import numpy as np
+import pandas as pd
+import torch
+
+from geoal.errors import CheckpointError
+from geoal.fit import Fit
+from geoal.model import load_model, save_model
+
+
+def atomic_write(path: Path, write: Callable[[BinaryIO], None]) -> Path:
+    """Write ``path`` through ``write(handle)`` on a temporary sibling, then rename it into place."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        with open(tmp, "wb") as fh:
+            write(fh)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+def write_text(path: Path, text: str) -> Path:
+    """``text`` (UTF-8) to ``path``, atomically."""
+    return atomic_write(path, lambda fh: fh.write(text.encode()))
+
+
+def write_csv(path: Path, frame: pd.DataFrame) -> Path:
+    """A table to ``path`` (no index), atomically."""
+    return atomic_write(path, lambda fh: frame.to_csv(fh, index=False))
+
+
+def write_npz(path: Path, arrays: Mapping[str, np.ndarray]) -> Path:
+    """Arrays to an uncompressed .npz, atomically."""
+    return atomic_write(path, lambda fh: np.savez(fh, **arrays))
+
+
+def save_figures(folder: Path, figures: Mapping[str, object], dpi: int = 120) -> list[Path]:
+    """Save matplotlib figures as ``folder/<name>`` (PNG) and close them; the paths, in order."""
+    import matplotlib.pyplot as plt
+
+    paths = []
+    for name, fig in figures.items():
+        path = Path(folder) / name
+        paths.append(atomic_write(path, lambda fh, f=fig: f.savefig(fh, dpi=dpi, format="png")))
+        plt.close(fig)
+    return paths
+
+
+class RunStore:
+    """The files of one loop (a pool lane, a seed's round 0, a stream run) under ``folder``.
+
+    Args:
+        folder: created if missing.
+    """
+
+    def __init__(self, folder: str | Path):
+        self.folder = Path(folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+
+    def __repr__(self) -> str:
+        return f"RunStore({str(self.folder)!r})"
+
+    # ------------------------------------------------------------------ tables
+
+    def table(self, name: str) -> pd.DataFrame:
+        """``<name>.csv`` (an empty frame if it does not exist yet).
+
+        Raises:
+            CheckpointError: the file exists but cannot be read.
+        """
+        path = self.folder / f"{name}.csv"
+        if not path.is_file():
+            return pd.DataFrame()
+        try:
+            return pd.read_csv(path)
+        except (OSError, ValueError, pd.errors.ParserError):
+            raise CheckpointError(f"{path}: unreadable; move {self.folder} away to start afresh") from None
+
+    def write(self, name: str, frame: pd.DataFrame) -> None:
+        """Replace ``<name>.csv`` by ``frame``, atomically."""
+        write_csv(self.folder / f"{name}.csv", frame)
+
+    def append(self, name: str, rows: pd.DataFrame | list[dict]) -> None:
+        """Append rows to ``<name>.csv`` (rewritten atomically)."""
+        rows = pd.DataFrame(rows) if isinstance(rows, list) else rows
+        old = self.table(name)
+        self.write(name, rows if old.empty else pd.concat([old, rows], ignore_index=True))
+
+    # ------------------------------------------------------------------ arrays
+
+    def save_arrays(self, name: str, arrays: Mapping[str, np.ndarray]) -> None:
+        """``<name>.npz``, replaced atomically."""
+        write_npz(self.folder / f"{name}.npz", arrays)
+
+    def arrays(self, name: str) -> dict[str, np.ndarray] | None:
+        """The arrays of ``<name>.npz``, or None if it does not exist.
+
+        Raises:
+            CheckpointError: the file exists but cannot be read.
+        """
+        path = self.folder / f"{name}.npz"
+        if not path.exists():
+            return None
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                return {k: data[k] for k in data.files}
+        except (OSError, ValueError, KeyError, zipfile.BadZipFile):
+            raise CheckpointError(f"{path}: unreadable; what it holds cannot be reused — move "
+                                  f"{self.folder} away to start afresh") from None
+
+    # ------------------------------------------------------------------ fits
+
+    def round_dir(self, r: int) -> Path:
+        """``round-<r>/`` (created)."""
+        path = self.folder / f"round-{r}"
+        path.mkdir(exist_ok=True)
+        return path
+
+    def has_fit(self, r: int) -> bool:
+        """Whether round r's fit was saved completely (delete its model.pt to retrain it)."""
+        path = self.folder / f"round-{r}"
+        return (path / "metrics.json").is_file() and (path / "model.pt").is_file()
+
+    def save_fit(self, r: int, fit: Fit) -> None:
+        """Round r's model, then its metrics (metrics.json last: its presence means complete)."""
+        folder = self.round_dir(r)
+        save_model(fit.model, folder / "model.pt", meta={"alpha": fit.metrics["alpha"],
+                                                         "tau": fit.metrics["tau"]})
+        write_text(folder / "metrics.json", json.dumps(fit.metrics, indent=2))
+
+    def load_fit(self, r: int, x: torch.Tensor) -> Fit:
+        """Round r's fit as `save_fit` wrote it, its latents recomputed from its training data.
+
+        Args:
+            x: (N, D) the data round r trained on.
+
+        Raises:
+            CheckpointError: a missing or corrupt model or metrics file.
+        """
+        folder = self.folder / f"round-{r}"
+        model, _ = load_model(folder / "model.pt")
+        try:
+            metrics = json.loads((folder / "metrics.json").read_text())
+        except (OSError, ValueError):
+            raise CheckpointError(f"{folder / 'metrics.json'}: unreadable round metrics; "
+                                  f"delete {folder} to retrain that round") from None
+        return Fit(model, model.encoder_means(x), metrics)
