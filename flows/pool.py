@@ -10,7 +10,9 @@ config) decides how many run at once. Files: ``outputs/<name>/<parent run id>/``
 tables and figures. A rerun after a crash continues them.
 """
 
-from __future__ import annotations
+# No `from __future__ import annotations` here: Prefect builds the flow's parameter model from
+# these annotations, and a deployment loads this file by path, where string annotations do not
+# resolve (measured: "ExperimentConfig is not fully defined", every scheduled run failed).
 
 import logging
 from pathlib import Path

@@ -10,7 +10,9 @@ n_demonstrations, n_exceeding, the experiment's extras); each round's figures un
 ``round-<r>/``, the run's figures and files at the end. Files: ``outputs/<name>/<parent run id>/``.
 """
 
-from __future__ import annotations
+# No `from __future__ import annotations` here: Prefect builds the flow's parameter model from
+# these annotations, and a deployment loads this file by path, where string annotations do not
+# resolve (measured: "ExperimentConfig is not fully defined", every scheduled run failed).
 
 import logging
 

@@ -31,6 +31,7 @@ from pydantic import (
     Field,
     SerializeAsAny,
     ValidationError,
+    WithJsonSchema,
     field_validator,
     model_validator,
 )
@@ -72,6 +73,14 @@ def _data_section(value: object) -> DataSection:
 
     cls = get_experiment(str(value.get("kind", "toy")))  # also ``module:ClassName``
     return cls.Data.model_validate({**value, "kind": cls.kind})
+
+
+_DATA_SCHEMA = {"type": "object", "properties": {"kind": {"type": "string"}}, "required": ["kind"],
+                "additionalProperties": True,
+                "description": "The experiment (kind) and its parameters; the experiment's own "
+                               "section validates the rest (geoal.experiments)."}
+"""JSON schema of the ``data`` field: the registry decides its fields at validation time, so
+the schema (e.g. a Prefect deployment's parameter schema) admits any keys beside ``kind``."""
 
 
 # ----------------------------------------------------------------------------- model
@@ -296,7 +305,8 @@ class ExperimentConfig(Strict):
     """Experiment name (also the MLflow experiment name)."""
     seed: int = 0
     """Seed of model initialisation and training (seeded once, at the entry point)."""
-    data: SerializeAsAny[DataSection] = Field(default_factory=lambda: _data_section({"kind": "toy"}))
+    data: Annotated[SerializeAsAny[DataSection], WithJsonSchema(_DATA_SCHEMA)] = Field(
+        default_factory=lambda: _data_section({"kind": "toy"}))
     """The experiment (``kind``) and its parameters: its data, and for a stream experiment its
     anchors (see `geoal.experiments`)."""
     model: ModelConfig = ModelConfig()
