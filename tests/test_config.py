@@ -95,3 +95,20 @@ def test_cli_bad_config_one_line_no_traceback_nothing_written(tmp_path):
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "model.zeta: Input should be greater than 0" in lines[0]
     assert "Traceback" not in proc.stderr and not out.exists()
+
+
+@pytest.mark.parametrize("name", ["toy-quick", "pendulum-quick", "panda-quick"])
+def test_a_deployment_accepts_the_shipped_configs(name):
+    """The JSON schema a Prefect deployment enforces on its parameters (`geoal serve`) admits
+    the experiment's own data fields; the server refused the deployment when it did not."""
+    from prefect.utilities.callables import parameter_schema
+    from prefect.utilities.schema_tools import validate
+
+    from flows.pool import pool_active_learning
+    from flows.stream import stream_active_learning
+
+    cfg = load_config(f"configs/{name}.yaml")
+    flow = pool_active_learning if cfg.data.kind == "toy" else stream_active_learning
+    schema = parameter_schema(flow.fn).model_dump_for_openapi()
+    assert validate({"config": cfg.model_dump(mode="json")}, schema) == []
+    assert validate({"config": {**cfg.model_dump(mode="json"), "nope": 1}}, schema)  # still strict
