@@ -29,7 +29,7 @@ from geoal.acquisition import get_strategy
 from geoal.config import ExperimentConfig
 from geoal.experiments import experiment
 from geoal.pool import Lane, fit_round, lanes, run_lane, training_set
-from geoal.store import RunStore, write_text
+from geoal.store import RunStore, write_csv, write_text
 from geoal.tracking import Tracker
 
 log = logging.getLogger("geoal.flows.pool")
@@ -101,8 +101,7 @@ def comparison(config: ExperimentConfig, folder: str, uri: str, parent: str,
     tracker.log_file(parent, write_text(out / "report.md", report.render_report(rounds, acquired)))
     for name, frame in tables.items():
         if not frame.empty:
-            frame.to_csv(out / name, index=False)
-            tracker.log_file(parent, out / name)
+            tracker.log_file(parent, write_csv(out / name, frame))
     tracker.log_metrics(parent, report.comparison_metrics(table))
     exp = experiment(cfg)
     zero = RunStore(out / f"seed-{cfg.acquisition.seeds[0]}").load_fit(
