@@ -17,7 +17,8 @@ from prefect.task_runners import TaskRunner, ThreadPoolTaskRunner
 
 from geoal import runs, settings
 from geoal.config import ExperimentConfig
-from geoal.store import save_figures
+from geoal.errors import RunError
+from geoal.store import contained, save_figures
 from geoal.tracking import Tracker, check_store
 
 log = logging.getLogger("geoal.flows")
@@ -61,7 +62,8 @@ class RunResult:
 
 
 def open_run(cfg: ExperimentConfig, flow_name: str, uri: str | None, outputs: str | None,
-             children: Mapping[str, Mapping[str, object]] | None = None, fresh: bool = False
+             fresh: bool = False, other_version: bool = False,
+             children: Mapping[str, Mapping[str, object]] | None = None,
              ) -> tuple[Tracker, runs.RunFolder]:
     """The flow run's folder and MLflow runs: the newest unfinished run of the same config
     (`geoal.runs.run_key`) and store, continued, or else a new parent run with one child run
@@ -69,16 +71,18 @@ def open_run(cfg: ExperimentConfig, flow_name: str, uri: str | None, outputs: st
 
     Args:
         fresh: start a new run even if an unfinished one exists.
+        other_version: continue an unfinished run even if other code made it (`runs.claim`).
 
     Raises:
-        RunError: the unfinished run's MLflow runs are gone from the store.
+        RunError: the unfinished run's MLflow runs are gone from the store, or other code made
+            it and ``other_version`` is not set.
         CheckpointError: a model file of the unfinished run does not load (nothing is changed).
     """
     check_store(uri or settings.mlflow_tracking_uri())
     tracker = Tracker(cfg.name, uri)
-    root = Path(outputs or settings.OUTPUTS_DIR) / cfg.name
+    root = contained(outputs or settings.OUTPUTS_DIR, cfg.name)
     key = runs.run_key(cfg)
-    run = None if fresh else runs.claim(root, key, tracker.uri)
+    run = None if fresh else runs.claim(root, key, tracker.uri, other_version)
     if run is not None:
         ids = [run.parent_run_id, *run.children.values()]
         lost = [i for i in ids if not tracker.exists(i)]
@@ -89,7 +93,7 @@ def open_run(cfg: ExperimentConfig, flow_name: str, uri: str | None, outputs: st
             raise
         if lost:
             run.release()
-            raise runs.RunError(
+            raise RunError(
                 f"{run.path}: the unfinished run to continue has no MLflow run {lost[0]} in "
                 f"{tracker.uri}; rerun with --fresh to start a new run (the folder is kept)")
         for run_id in ids:

@@ -29,7 +29,7 @@ from geoal.acquisition import get_strategy
 from geoal.config import ExperimentConfig
 from geoal.experiments import experiment
 from geoal.pool import Lane, fit_round, lanes, run_lane, training_set
-from geoal.store import RunStore, write_csv, write_text
+from geoal.store import RunStore, contained, write_csv, write_text
 from geoal.tracking import Tracker
 
 log = logging.getLogger("geoal.flows.pool")
@@ -112,7 +112,8 @@ def comparison(config: ExperimentConfig, folder: str, uri: str, parent: str,
 
 @flow(name="pool-active-learning", task_runner=ThreadPoolTaskRunner(max_workers=1))
 def pool_active_learning(config: ExperimentConfig, uri: str | None = None,
-                         outputs: str | None = None, fresh: bool = False) -> RunResult:
+                         outputs: str | None = None, fresh: bool = False,
+                         resume_other_version: bool = False) -> RunResult:
     """Compare acquisition strategies on a pool experiment's pool (the ``acquisition`` section).
 
     Rerunning after a crash continues the unfinished run of the same config
@@ -123,11 +124,12 @@ def pool_active_learning(config: ExperimentConfig, uri: str | None = None,
         uri: MLflow tracking URI; None uses the project's store (or ``MLFLOW_TRACKING_URI``).
         outputs: root of the output folders; None uses the project's ``outputs/``.
         fresh: start a new run even if an unfinished run of this config exists.
+        resume_other_version: continue an unfinished run even if other code made it.
     """
     cfg = setup(config)
     experiment(cfg).check()  # bad data, strategies or budget fail here, before any run exists
     acq, keys = cfg.acquisition, lanes(cfg)
-    tracker, run = open_run(cfg, "pool", uri, outputs, fresh=fresh, children={
+    tracker, run = open_run(cfg, "pool", uri, outputs, fresh, resume_other_version, children={
         lane.name: {"strategy": lane.strategy, "seed": lane.seed} for lane in keys})
     out = run.path
     log.info("parent run %s: %d strategies × %d seeds × %d rounds → %s", run.parent_run_id,
@@ -136,10 +138,11 @@ def pool_active_learning(config: ExperimentConfig, uri: str | None = None,
     try:
         with lane_runner(cfg) as (runner, task_cfg):
             zero = {seed: runner.submit(round_zero, {
-                "config": task_cfg, "seed": seed, "folder": str(out / f"seed-{seed}")})
+                "config": task_cfg, "seed": seed, "folder": str(contained(out, f"seed-{seed}"))})
                 for seed in acq.seeds}
             futures = [runner.submit(lane_task, {
-                "config": task_cfg, "lane": lane, "round0": zero[lane.seed], "folder": str(out / lane.name),
+                "config": task_cfg, "lane": lane, "round0": zero[lane.seed],
+                "folder": str(contained(out, lane.name)),
                 "uri": tracker.uri, "run_id": run.children[lane.name]}) for lane in keys]
             lane_of = {id(f): lane for f, lane in zip(futures, keys, strict=True)}
             for done, f in enumerate(as_completed(futures), 1):  # progress over the lanes

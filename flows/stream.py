@@ -60,7 +60,8 @@ def stream_task(config: ExperimentConfig, folder: str, uri: str, run_id: str) ->
 
 @flow(name="stream-active-learning", task_runner=ThreadPoolTaskRunner(max_workers=1))
 def stream_active_learning(config: ExperimentConfig, uri: str | None = None,
-                           outputs: str | None = None, fresh: bool = False) -> RunResult:
+                           outputs: str | None = None, fresh: bool = False,
+                           resume_other_version: bool = False) -> RunResult:
     """Stream-based active learning on a stream experiment.
 
     Args:
@@ -69,10 +70,11 @@ def stream_active_learning(config: ExperimentConfig, uri: str | None = None,
         outputs: root of the output folders; None uses the project's ``outputs/``.
         fresh: start a new run even if an unfinished run of this config exists (otherwise it
             is continued).
+        resume_other_version: continue an unfinished run even if other code made it.
     """
     cfg = setup(config)
     experiment(cfg).check()
-    tracker, run = open_run(cfg, "stream", uri, outputs, fresh=fresh)
+    tracker, run = open_run(cfg, "stream", uri, outputs, fresh, resume_other_version)
     log.info("parent run %s: up to %d retrainings → %s", run.parent_run_id, cfg.stream.rounds,
              run.path)
     ok = False

@@ -1,6 +1,6 @@
 """The ``geoal`` command.
 
-    geoal run CONFIG [--set a.b=value ...] [--runner dask] [--fresh]
+    geoal run CONFIG [--set a.b=value ...] [--runner dask] [--fresh | --resume-other-version]
                                                           run the config's experiment through
                                                           its loop's flow (a rerun after a
                                                           crash continues it)
@@ -30,6 +30,7 @@ from geoal import report, runs, settings
 from geoal.config import load_config
 from geoal.errors import ConfigError, GeoalError, ServerError
 from geoal.experiments import PoolExperiment, experiment
+from geoal.store import contained
 from geoal.tracking import check_store
 
 log = logging.getLogger("geoal")
@@ -69,15 +70,15 @@ def _runner_overrides(args: argparse.Namespace) -> list[str]:
     return out
 
 
-def _check(cfg, fresh: bool) -> None:
+def _check(cfg, fresh: bool, other_version: bool = False) -> None:
     """Everything a run can reject before Prefect or MLflow start: the experiment's own checks
     (data, strategies, budget, model shape), the tracking store, the checkpoints of an
     unfinished run to continue."""
     experiment(cfg).check()
     uri = settings.mlflow_tracking_uri()
     check_store(uri)
-    if not fresh and (earlier := runs.precheck(settings.OUTPUTS_DIR / cfg.name,
-                                               runs.run_key(cfg), uri)):
+    root = contained(settings.OUTPUTS_DIR, cfg.name)
+    if not fresh and (earlier := runs.precheck(root, runs.run_key(cfg), uri, other_version)):
         log.info("continuing the unfinished run in %s (--fresh starts a new one)", earlier)
 
 
@@ -88,11 +89,14 @@ def _flow(cfg):
 
 def _run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config, [*args.set, *_runner_overrides(args)])
-    _check(cfg, args.fresh)
+    if args.fresh and args.resume_other_version:
+        raise ConfigError("run: --fresh starts a new run and --resume-other-version continues one; "
+                          "give one of them")
+    _check(cfg, args.fresh, args.resume_other_version)
     flow_fn = _flow(cfg)
     if not os.environ.get("PREFECT_API_URL"):
         log.info("starting Prefect's temporary local API (about 10 s; set PREFECT_API_URL to use a server)")
-    result = flow_fn(cfg, fresh=args.fresh)
+    result = flow_fn(cfg, fresh=args.fresh, resume_other_version=args.resume_other_version)
     print()
     print(report.markdown(result.table()))
     print(f"\nparent run {result.parent_run_id} (experiment '{cfg.name}', "
@@ -222,6 +226,9 @@ def build_parser() -> argparse.ArgumentParser:
     run = sub.add_parser("run", help="run the flow a config names (e.g. the toy comparison)")
     _config_arguments(run, "acquisition.k=5")
     _runner_arguments(run)
+    run.add_argument("--resume-other-version", action="store_true",
+                     help="continue an unfinished run even if other code made it (its finished "
+                          "rounds keep that code's numbers)")
     run.add_argument("--fresh", action="store_true",
                      help="start a new run even if an unfinished run of this config exists "
                           "(by default a rerun continues it)")

@@ -26,6 +26,7 @@ from typing import Annotated, Literal
 
 import yaml
 from pydantic import (
+    AfterValidator,
     BaseModel,
     ConfigDict,
     Field,
@@ -40,6 +41,21 @@ from geoal.errors import ConfigError
 
 PositiveInt = Annotated[int, Field(gt=0)]
 PositiveFloat = Annotated[float, Field(gt=0)]
+
+NAME_RULE = "1 to 100 letters, digits or '-_.:', not starting with '.'"
+"""The rule for every config value that becomes a folder or file name under outputs/ (the
+experiment name, strategy names): no separators, no '..', no NUL, nothing hidden."""
+_NAME = re.compile(r"[A-Za-z0-9_:-][A-Za-z0-9._:-]{0,99}")
+
+
+def check_name(value: str) -> str:
+    """``value`` if it follows `NAME_RULE`; raises ValueError naming the rule otherwise."""
+    if not isinstance(value, str) or not _NAME.fullmatch(value):
+        raise ValueError(f"must be {NAME_RULE} (it names a folder under outputs/)")
+    return value
+
+
+SafeName = Annotated[str, AfterValidator(check_name)]
 
 __all__ = ["ConfigError", "DataSection", "ExperimentConfig", "load_config", "config_from_dict"]
 
@@ -219,6 +235,7 @@ class AcquisitionConfig(Strict):
             if isinstance(spec, dict) and not isinstance(spec.get("name"), str):
                 raise ValueError("a strategy given as a mapping needs a 'name', e.g. "
                                  "{name: mf_diverse, radius: 0.1}")
+            check_name(spec if isinstance(spec, str) else spec["name"])  # it names lane folders
         return specs
 
     @property
@@ -301,8 +318,8 @@ class ExperimentConfig(Strict):
     """One experiment run: the experiment and its data, model, training, calibration, the
     active-learning loop's settings and where it runs."""
 
-    name: Annotated[str, Field(min_length=1)]
-    """Experiment name (also the MLflow experiment name)."""
+    name: SafeName
+    """Experiment name: the MLflow experiment and the folder ``outputs/<name>/`` (`NAME_RULE`)."""
     seed: int = 0
     """Seed of model initialisation and training (seeded once, at the entry point)."""
     data: Annotated[SerializeAsAny[DataSection], WithJsonSchema(_DATA_SCHEMA)] = Field(

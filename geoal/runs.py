@@ -7,10 +7,13 @@ A flow run writes into ``outputs/<name>/<parent run id>/`` and records there, in
     parent_run_id  the MLflow parent run
     children       {lane name: run id} of the pool lanes (empty for stream flows)
     status         "running" until the flow ends, then "finished"
+    code           the code that made it (`code_version`): geoal's version and, in a git
+                   checkout, the commit and a digest of the uncommitted changes
 
 Rerunning the same command after a crash (``SIGKILL``, an exception, a power cut) finds the newest
 folder with the same key and store whose status is not "finished" and whose lock no live process
-holds, and continues it: the loops' round files (`geoal.store`, read by `geoal.pool` and
+holds, and continues it — if the same code made it (`code_version`; otherwise it refuses, unless
+told to continue anyway): the loops' round files (`geoal.store`, read by `geoal.pool` and
 `geoal.stream`) say which rounds are done. A rerun of a finished experiment starts a new run. Two
 processes never share a folder: the flow holds an exclusive ``flock`` on ``<folder>/.lock``
 while it runs; the kernel drops it when the process dies.
@@ -21,13 +24,15 @@ No MLflow or Prefect here (the flows pair the folder with the Tracker).
 from __future__ import annotations
 
 import fcntl
+import functools
 import hashlib
 import json
+import subprocess
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from geoal.config import ExperimentConfig
-from geoal.errors import CheckpointError
+from geoal.errors import CheckpointError, RunError
 from geoal.model.iwae import read_checkpoint
 from geoal.store import write_text
 
@@ -115,9 +120,73 @@ def unfinished(root: Path, key: str, uri: str) -> list[Path]:
     return sorted(found, key=lambda p: (p / RUN_FILE).stat().st_mtime, reverse=True)
 
 
-def claim(root: Path, key: str, uri: str) -> RunFolder | None:
+CODE = ("geoal", "flows")
+"""The folders whose content is the code of a run (docs and tests do not change its numbers)."""
+
+
+@functools.cache
+def code_version() -> dict[str, object]:
+    """The code of this process: ``geoal`` (the package version) and, when geoal runs from a git
+    checkout, ``commit`` (for information), ``tree`` (a digest of the committed `CODE` folders)
+    and ``changes`` (a digest of their uncommitted changes, None when there are none). Two
+    runs have the same code when all but ``commit`` agree: a commit that only edits docs or
+    tests changes nothing."""
+    from geoal import __version__, settings
+
+    out: dict[str, object] = {"geoal": __version__}
+    root = settings.PROJECT_ROOT
+
+    def git(*args: str) -> bytes | None:
+        try:
+            done = subprocess.run(["git", "-C", str(root), *args], capture_output=True, timeout=30)
+        except (OSError, subprocess.SubprocessError):
+            return None
+        return done.stdout if done.returncode == 0 else None
+
+    trees = git("rev-parse", *(f"HEAD:{d}" for d in CODE)) if (root / ".git").exists() else None
+    if trees and (commit := git("rev-parse", "HEAD")):
+        diff = git("diff", "HEAD", "--no-ext-diff", "--binary", "--", *CODE)
+        out["commit"] = commit.decode().strip()
+        out["tree"] = hashlib.sha256(trees).hexdigest()[:12]
+        out["changes"] = hashlib.sha256(diff).hexdigest()[:12] if diff else None
+    return out
+
+
+def same_code(a: dict | None, b: dict | None) -> bool:
+    """Whether two `code_version` records describe the same code (``commit`` aside)."""
+    def strip(c: dict | None) -> dict | None:
+        return None if c is None else {k: v for k, v in c.items() if k != "commit"}
+    return strip(a) == strip(b)
+
+
+def describe(code: dict | None) -> str:
+    """``geoal 0.1.0 (commit 1a2b3c4, uncommitted changes 5d6e…)`` for a run.json ``code``."""
+    if not code:
+        return "an unrecorded version of geoal"
+    text = f"geoal {code.get('geoal', '?')}"
+    if code.get("commit"):
+        changes = f", uncommitted changes {code['changes']}" if code.get("changes") else ""
+        text += f" (commit {str(code['commit'])[:10]}{changes})"
+    return text
+
+
+def _check_code(folder: Path, rec: dict, other_version: bool) -> None:
+    if not other_version and not same_code(rec.get("code"), code_version()):
+        raise RunError(
+            f"{folder}: the unfinished run to continue was made by {describe(rec.get('code'))}, "
+            f"this is {describe(code_version())}; rerun with --fresh to start a new run, or with "
+            "--resume-other-version to continue it anyway (its finished rounds keep the other "
+            "version's numbers)")
+
+
+def claim(root: Path, key: str, uri: str, other_version: bool = False) -> RunFolder | None:
     """Lock and return the newest unfinished run folder with this key and store that no live
-    process holds; None when there is none (start a new run)."""
+    process holds; None when there is none (start a new run).
+
+    Raises:
+        RunError: that run was made by other code (`code_version`) and ``other_version`` is
+            not set (the lock is released).
+    """
     for folder in unfinished(root, key, uri):
         lock = _try_lock(folder)
         if lock is None:
@@ -126,18 +195,24 @@ def claim(root: Path, key: str, uri: str) -> RunFolder | None:
         if rec is None or rec.get("status") == "finished":  # finished while we looked
             lock.close()
             continue
+        try:
+            _check_code(folder, rec, other_version)
+        except RunError:
+            lock.close()
+            raise
         return RunFolder(folder, rec, resumed=True, _lock=lock)
     return None
 
 
-def precheck(root: Path, key: str, uri: str) -> Path | None:
-    """The folder `claim` would continue, its checkpoints checked (`check_checkpoints`), or None.
-    Takes no lock: for a command-line check before the flow starts."""
+def precheck(root: Path, key: str, uri: str, other_version: bool = False) -> Path | None:
+    """The folder `claim` would continue, its code and checkpoints checked (`check_checkpoints`),
+    or None. Takes no lock: for a command-line check before the flow starts."""
     for folder in unfinished(root, key, uri):
         lock = _try_lock(folder)
         if lock is None:
             continue
         lock.close()
+        _check_code(folder, _record(folder) or {}, other_version)
         check_checkpoints(folder)
         return folder
     return None
@@ -150,7 +225,8 @@ def create(root: Path, key: str, uri: str, parent_run_id: str,
     folder.mkdir(parents=True, exist_ok=False)
     lock = _try_lock(folder)
     run = RunFolder(folder, {"key": key, "uri": uri, "parent_run_id": parent_run_id,
-                             "children": dict(children or {}), "status": "running"}, _lock=lock)
+                             "children": dict(children or {}), "status": "running",
+                             "code": code_version()}, _lock=lock)
     run.write()
     return run
 

@@ -26,9 +26,25 @@ import numpy as np
 import pandas as pd
 import torch
 
-from geoal.errors import CheckpointError
+from geoal.errors import CheckpointError, RunError
 from geoal.fit import Fit
 from geoal.model import load_model, save_model
+
+
+def contained(root: str | Path, *parts: str) -> Path:
+    """``root/parts…`` resolved, refused unless it lies inside ``root`` (resolved): no config
+    value may place a file outside the outputs root (names are checked by
+    `geoal.config.NAME_RULE` first; this also catches links).
+
+    Raises:
+        RunError: the path escapes ``root``.
+    """
+    base = Path(root).resolve()
+    path = base.joinpath(*parts).resolve()
+    if not path.is_relative_to(base):
+        raise RunError(f"{'/'.join(parts)}: resolves to {path}, outside the outputs root {base}; "
+                       "use names without separators or '..' (and no links out of the root)")
+    return path
 
 
 def atomic_write(path: Path, write: Callable[[BinaryIO], None]) -> Path:
