@@ -464,7 +464,10 @@ def load_config(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -
     if not path.is_file():
         raise ConfigError(f"{path}: no such config file (see configs/ for the shipped ones)")
     try:
-        tree = _yaml(path.read_text()) or {}
+        tree = _yaml(path.read_text(encoding="utf-8")) or {}
+    except UnicodeDecodeError as err:
+        raise ConfigError(f"{path}: not UTF-8 text (byte {err.start}); give a YAML config file, "
+                          "e.g. one of configs/") from None
     except yaml.YAMLError as err:
         raise ConfigError(f"{path}: not valid YAML ({err.__class__.__name__})") from None
     if not isinstance(tree, dict):

@@ -39,6 +39,7 @@ from geoal.acquisition import Strategy, get_strategy
 from geoal.config import ExperimentConfig
 from geoal.data import Dataset
 from geoal.errors import CheckpointError, ConfigError
+from geoal.experiments.base import check_centres
 from geoal.fit import Fit, fit
 from geoal.model import IWAE
 from geoal.seeding import derive_seed
@@ -96,10 +97,12 @@ def check_budget(cfg: ExperimentConfig, dataset: Dataset) -> None:
 
 def check_run(cfg: ExperimentConfig, dataset: Dataset) -> None:
     """Everything a pool run can reject before it starts: every strategy resolves with its
-    parameters, and the pool holds the budget. Raises `ConfigError`."""
+    parameters, the pool holds the budget, and the training set can place the RBF centres.
+    Raises `ConfigError`."""
     for spec in cfg.acquisition.strategies:
         get_strategy(spec)
     check_budget(cfg, dataset)
+    check_centres(cfg, len(dataset.train))
 
 
 # ----------------------------------------------------------------------------- one round

@@ -203,6 +203,15 @@ class StreamExperiment(Experiment):
         return {}
 
 
+def check_centres(cfg: ExperimentConfig, n_train: int) -> None:
+    """K-means places ``model.n_centres`` RBF centres on the training latents: it needs at least
+    as many points. Raises `ConfigError` before anything runs."""
+    if n_train < cfg.model.n_centres:
+        raise ConfigError(f"model.n_centres: {cfg.model.n_centres} RBF centres need at least as "
+                          f"many training points, the data have {n_train}; lower model.n_centres "
+                          f"(e.g. --set model.n_centres={max(1, n_train // 4)}) or add data")
+
+
 def anchor_points(record: StreamRound) -> dict[str, np.ndarray]:
     """A1, A2, … → (2,) latent: the start and end of the round's geodesics."""
     ends = {}

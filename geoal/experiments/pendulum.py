@@ -28,7 +28,7 @@ from geoal.data.pendulum import (
     recover_angle,
     render,
 )
-from geoal.experiments.base import StreamExperiment, anchor_points, register
+from geoal.experiments.base import StreamExperiment, anchor_points, check_centres, register
 from geoal.geometry import log_mf_grid
 from geoal.oracle import Demonstration, Oracle
 
@@ -103,6 +103,10 @@ class Pendulum(StreamExperiment):
 
     def x_reason(self) -> str:
         return f"the pendulum images have D = {self.x_dim}"
+
+    def check(self) -> None:
+        super().check()
+        check_centres(self.cfg, self.cfg.data.n_images)
 
     @cached_property
     def images(self) -> PendulumImages:
