@@ -8,15 +8,16 @@ A flow run writes into ``outputs/<name>/<parent run id>/`` and records there, in
     children       {lane name: run id} of the pool lanes (empty for stream flows)
     status         "running" until the flow ends, then "finished"
     code           the code that made it (`code_version`): geoal's version and, in a git
-                   checkout, the commit and a digest of the uncommitted changes
+                   checkout, the commit and digests of the committed and uncommitted code
 
 Rerunning the same command after a crash (``SIGKILL``, an exception, a power cut) finds the newest
-folder with the same key and store whose status is not "finished" and whose lock no live process
-holds, and continues it — if the same code made it (`code_version`; otherwise it refuses, unless
-told to continue anyway): the loops' round files (`geoal.store`, read by `geoal.pool` and
-`geoal.stream`) say which rounds are done. A rerun of a finished experiment starts a new run. Two
-processes never share a folder: the flow holds an exclusive ``flock`` on ``<folder>/.lock``
-while it runs; the kernel drops it when the process dies.
+folder with the same key and store whose status is not "finished" and continues it, if the same
+code made it (`code_version`; otherwise it refuses unless told to continue anyway): the loops'
+round files (`geoal.store`, read by `geoal.pool` and `geoal.stream`) say which rounds are done.
+A rerun of a finished experiment starts a new run. Two processes never share a folder: the flow
+holds an exclusive ``flock`` on ``<folder>/.lock`` (which holds its pid) while it runs — the
+kernel drops it when the process dies — and a second run of the same config while the first is
+alive refuses, naming the first's pid, instead of computing its lanes again.
 
 No MLflow or Prefect here (the flows pair the folder with the Tracker).
 """
@@ -27,6 +28,7 @@ import fcntl
 import functools
 import hashlib
 import json
+import os
 import subprocess
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -91,14 +93,30 @@ class RunFolder:
 
 
 def _try_lock(folder: Path):
-    """An open, exclusively flocked ``<folder>/.lock``, or None if another process holds it."""
+    """An open, exclusively flocked ``<folder>/.lock`` holding this process's pid, or None if
+    another process holds it."""
     handle = open(folder / LOCK_FILE, "a")  # noqa: SIM115 — kept open while the run lives
     try:
         fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:
         handle.close()
         return None
+    handle.seek(0)
+    handle.truncate()
+    handle.write(f"{os.getpid()}\n")
+    handle.flush()
     return handle
+
+
+def _held(folder: Path) -> RunError:
+    """The error for an unfinished run that a live process holds (its pid from the lock file)."""
+    try:
+        pid = (folder / LOCK_FILE).read_text().strip() or "?"
+    except OSError:
+        pid = "?"
+    return RunError(f"{folder}: another geoal run (pid {pid}) is running this config now; wait "
+                    "for it to end (a rerun then continues or starts anew), or rerun with --fresh "
+                    "to start a separate run")
 
 
 def _record(folder: Path) -> dict | None:
@@ -180,17 +198,18 @@ def _check_code(folder: Path, rec: dict, other_version: bool) -> None:
 
 
 def claim(root: Path, key: str, uri: str, other_version: bool = False) -> RunFolder | None:
-    """Lock and return the newest unfinished run folder with this key and store that no live
-    process holds; None when there is none (start a new run).
+    """Lock and return the newest unfinished run folder with this key and store; None when
+    there is none (start a new run).
 
     Raises:
+        RunError: a live process holds that run (two runs of one config at once).
         RunError: that run was made by other code (`code_version`) and ``other_version`` is
             not set (the lock is released).
     """
     for folder in unfinished(root, key, uri):
         lock = _try_lock(folder)
         if lock is None:
-            continue  # a live flow run holds it
+            raise _held(folder)  # a live flow run holds it: never compute its lanes twice
         rec = _record(folder)
         if rec is None or rec.get("status") == "finished":  # finished while we looked
             lock.close()
@@ -210,7 +229,7 @@ def precheck(root: Path, key: str, uri: str, other_version: bool = False) -> Pat
     for folder in unfinished(root, key, uri):
         lock = _try_lock(folder)
         if lock is None:
-            continue
+            raise _held(folder)
         lock.close()
         _check_code(folder, _record(folder) or {}, other_version)
         check_checkpoints(folder)

@@ -92,3 +92,24 @@ def test_a_run_made_by_other_code_is_not_continued_unless_asked(store, capsys): 
     again.release()
     _fails(capsys, ["run", "configs/toy-quick.yaml", "--fresh", "--resume-other-version"],
            "give one of them")
+
+
+def test_a_second_run_of_a_live_run_says_who_holds_it(store, capsys):  # noqa: F811
+    """Two `geoal run` of one config at once: the second refuses, naming the first's pid, and
+    computes nothing (the first holds the lock; here this test process does)."""
+    import os
+
+    tmp_path, tracker = store
+    cfg = load_config("configs/toy-quick.yaml")
+    parent = tracker.start_parent("running", {"a": 1})
+    live = runs.create(settings.OUTPUTS_DIR / cfg.name, runs.run_key(cfg), tracker.uri, parent)
+    try:
+        before = _snapshot(tmp_path, tracker)
+        line = _fails(capsys, ["run", "configs/toy-quick.yaml"],
+                      f"another geoal run (pid {os.getpid()}) is running this config now")
+        assert "--fresh" in line and _snapshot(tmp_path, tracker) == before
+        with pytest.raises(RunError, match="is running this config now"):
+            runs.claim(live.path.parent, runs.run_key(cfg), tracker.uri)
+    finally:
+        live.release()
+    assert runs.claim(live.path.parent, runs.run_key(cfg), tracker.uri) is not None  # once it ended
