@@ -104,9 +104,9 @@ def comparison(config: ExperimentConfig, folder: str, uri: str, parent: str,
             tracker.log_file(parent, write_csv(out / name, frame))
     tracker.log_metrics(parent, report.comparison_metrics(table))
     exp = experiment(cfg)
-    zero = RunStore(out / f"seed-{cfg.acquisition.seeds[0]}").load_fit(
-        0, training_set(exp.dataset(), []))
-    publish(tracker, parent, exp.figures(rounds, acquired, zero), out)
+    dataset = exp.dataset()
+    zero = RunStore(out / f"seed-{cfg.acquisition.seeds[0]}").load_fit(0, training_set(dataset, []))
+    publish(tracker, parent, exp.figures(dataset, rounds, acquired, zero), out)
     return table.to_dict(orient="records")
 
 

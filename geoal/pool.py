@@ -187,8 +187,8 @@ class LaneState:
         start = len(done)
         acquired = tuple(got[got["round"] < start]["pool_index"]) if len(got) else ()
         pending = tuple(got[got["round"] == start]["pool_index"]) if len(got) else ()
-        prev = round_zero
-        if start > 1 and cfg.acquisition.warm_start:
+        prev = round_zero  # the warm start of the next round: needed only if one is left to run
+        if 1 < start <= cfg.acquisition.rounds and cfg.acquisition.warm_start:
             prev = store.load_fit(start - 1, training_set(dataset, list(acquired[: -cfg.acquisition.k])))
         return cls(start, tuple(int(i) for i in acquired), tuple(int(i) for i in pending), prev)
 

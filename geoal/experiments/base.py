@@ -94,12 +94,13 @@ class PoolExperiment(Experiment):
 
         check_run(self.cfg, self.dataset())
 
-    def figures(self, rounds: pd.DataFrame, acquired: pd.DataFrame, round_zero: Fit
-                ) -> dict[str, Figure]:
+    def figures(self, dataset: Dataset, rounds: pd.DataFrame, acquired: pd.DataFrame,
+                round_zero: Fit) -> dict[str, Figure]:
         """The comparison's figures: error curves (overall and per region), the first seed's
         picks in observation space, the round-0 log MF map with the first picks.
 
         Args:
+            dataset: the experiment's data (`dataset`).
             rounds: every lane's rounds.csv.
             acquired: every lane's acquired.csv.
             round_zero: the first seed's round-0 fit.
@@ -109,8 +110,7 @@ class PoolExperiment(Experiment):
         from geoal import plots, report
         from geoal.geometry import log_mf_grid
 
-        cfg, dataset = self.cfg, self.dataset()
-        acq = cfg.acquisition
+        cfg, acq = self.cfg, self.cfg.acquisition
         panels = {}
         for col in report.error_columns(rounds):
             name = "overall" if col == report.ERROR else col.removeprefix(report.ERROR + "_")
@@ -130,8 +130,7 @@ class PoolExperiment(Experiment):
                 {s: p["round"].to_numpy() for s, p in picks.items()}, pool=dataset.pool,
                 title=f"{cfg.name}: points acquired in rounds 0..{acq.rounds - 1} (seed {seed})")
         if cfg.model.z_dim == 2:
-            model = round_zero.model
-            z = model.encoder_means(torch.as_tensor(dataset.train))
+            model, z = round_zero.model, round_zero.latents  # (N, 2): the training set's latents
             first = {s: model.encoder_means(torch.as_tensor(p[p["round"] == 0][xcols].to_numpy(),
                                                             dtype=torch.float32)).numpy()
                      for s, p in picks.items()}

@@ -131,8 +131,9 @@ def magnification_factor(f: Map, z: torch.Tensor, **kwargs) -> torch.Tensor:
 def log_mf_grid(
     f: Map, latents: torch.Tensor, n: int = 200, pad: float = 0.25
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """log MF of ``f`` on a square n × n grid over the latents' bounding box (2-D latents), the
-    box padded by ``pad`` of its larger side on every side — the paper's MF maps.
+    """log MF (paper eq. acqfct, via `log_magnification_factor`) of ``f`` on a square n × n grid
+    over the latents' bounding box (2-D latents), the box padded by ``pad`` of its larger side on
+    every side — the paper's MF maps (Figs. toy_data_b, pendulum_latent_*, franka_latent_*).
 
     Args:
         f: the map (B, 2) → (B, D).
