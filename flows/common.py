@@ -11,17 +11,33 @@ from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import httpx
 import pandas as pd
 import torch
 from prefect.task_runners import TaskRunner, ThreadPoolTaskRunner
 
-from geoal import runs, settings
+from geoal import runs, settings, stop
 from geoal.config import ExperimentConfig
-from geoal.errors import RunError
+from geoal.errors import GeoalError, RunError
 from geoal.store import contained, save_figures
 from geoal.tracking import Tracker, check_store
 
 log = logging.getLogger("geoal.flows")
+
+
+class _Reported(logging.Filter):
+    """Drops Prefect's tracebacks of a flow or task ended by a `GeoalError` (the user's to fix),
+    a stop request (`geoal.stop.Interrupted`) or a Prefect API that stopped answering (httpx),
+    and its state line of a stop: the command line reports each in one line."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        exc = record.exc_info[1] if record.exc_info else None
+        return not (isinstance(exc, GeoalError | stop.Interrupted | httpx.TransportError)
+                    or "Interrupted: stopped on request" in record.getMessage())
+
+
+for _name in ("prefect.task_runs", "prefect.flow_runs"):
+    logging.getLogger(_name).addFilter(_Reported())
 
 
 def setup(cfg: ExperimentConfig) -> ExperimentConfig:
@@ -62,7 +78,7 @@ class RunResult:
 
 
 def open_run(cfg: ExperimentConfig, flow_name: str, uri: str | None, outputs: str | None,
-             fresh: bool = False, other_version: bool = False,
+             fresh: bool = False, other_version: runs.OtherVersion = "refuse",
              children: Mapping[str, Mapping[str, object]] | None = None,
              ) -> tuple[Tracker, runs.RunFolder]:
     """The flow run's folder and MLflow runs: the newest unfinished run of the same config
@@ -71,55 +87,83 @@ def open_run(cfg: ExperimentConfig, flow_name: str, uri: str | None, outputs: st
 
     Args:
         fresh: start a new run even if an unfinished one exists.
-        other_version: continue an unfinished run even if other code made it (`runs.claim`).
+        other_version: what to do with an unfinished run other code made (`runs.OtherVersion`).
 
     Raises:
         RunError: the unfinished run's MLflow runs are gone from the store, or other code made
-            it and ``other_version`` is not set.
+            it and ``other_version`` is "refuse".
         CheckpointError: a model file of the unfinished run does not load (nothing is changed).
     """
     check_store(uri or settings.mlflow_tracking_uri())
+    stop.clear()  # a new flow run (a long-lived process may have stopped an earlier one)
     tracker = Tracker(cfg.name, uri)
     root = contained(outputs or settings.OUTPUTS_DIR, cfg.name)
     key = runs.run_key(cfg)
-    run = None if fresh else runs.claim(root, key, tracker.uri, other_version)
-    if run is not None:
-        ids = [run.parent_run_id, *run.children.values()]
-        lost = [i for i in ids if not tracker.exists(i)]
-        try:
-            runs.check_checkpoints(run.path)
-        except Exception:
-            run.release()
-            raise
-        if lost:
-            run.release()
-            raise RunError(
-                f"{run.path}: the unfinished run to continue has no MLflow run {lost[0]} in "
-                f"{tracker.uri}; rerun with --fresh to start a new run (the folder is kept)")
-        for run_id in ids:
-            tracker.reopen(run_id)
-        log.info("continuing the unfinished parent run %s in %s", run.parent_run_id, run.path)
-        return tracker, run
-    config = cfg.model_dump(mode="json")
-    parent = tracker.start_parent(f"{cfg.name}-{cfg.digest()}", config,
-                                  tags={"config_digest": cfg.digest(), "run_key": key,
-                                        "flow": flow_name, "experiment": cfg.data.kind})
-    ids = {name: tracker.start_child(parent, name, tags) for name, tags in (children or {}).items()}
-    return tracker, runs.create(root, key, tracker.uri, parent, ids)
-
-
-def close_run(tracker: Tracker, run: runs.RunFolder, ok: bool) -> None:
-    """End the parent run (FINISHED, or FAILED with every child still running); mark the folder
-    finished when ok — an unfinished folder is what the next identical command continues."""
-    if not ok:
-        for run_id in run.children.values():
-            if tracker.client.get_run(run_id).info.status == "RUNNING":
-                tracker.end(run_id, ok=False)
-    tracker.end(run.parent_run_id, ok)
-    if ok:
-        run.finish()
-    else:
+    with runs.claiming(root, key):
+        run = None if fresh else runs.claim(root, key, tracker.uri, other_version)
+        if run is None:
+            config = cfg.model_dump(mode="json")
+            parent = tracker.start_parent(f"{cfg.name}-{cfg.digest()}", config,
+                                          tags={"config_digest": cfg.digest(), "run_key": key,
+                                                "flow": flow_name, "experiment": cfg.data.kind})
+            ids = {name: tracker.start_child(parent, name, tags)
+                   for name, tags in (children or {}).items()}
+            return tracker, runs.create(root, key, tracker.uri, parent, ids)
+    ids = [run.parent_run_id, *run.children.values()]
+    lost = [i for i in ids if not tracker.exists(i)]
+    try:
+        runs.check_checkpoints(run.path)
+    except Exception:
         run.release()
+        raise
+    if lost:
+        run.release()
+        raise RunError(
+            f"{run.path}: the unfinished run to continue has no MLflow run {lost[0]} in "
+            f"{tracker.uri}; rerun with --fresh to start a new run (the folder is kept)")
+    for run_id in ids:
+        tracker.reopen(run_id)
+    log.info("continuing the unfinished parent run %s in %s", run.parent_run_id, run.path)
+    return tracker, run
+
+
+def end_status(exc: BaseException | None) -> str:
+    """The MLflow status of a run that ended with ``exc``: FINISHED (None), KILLED (the command
+    was interrupted: `geoal.stop.interrupted`) or FAILED."""
+    if exc is None:
+        return "FINISHED"
+    return "KILLED" if stop.interrupted(exc) else "FAILED"
+
+
+def close_run(tracker: Tracker, run: runs.RunFolder, exc: BaseException | None) -> None:
+    """End the parent run — FINISHED, or with every child still running KILLED or FAILED
+    (`end_status`) — and mark the folder finished when nothing went wrong; an unfinished folder
+    is what the next identical command continues. The lock is released either way."""
+    status = end_status(exc)
+    try:
+        if exc is not None:
+            for run_id in run.children.values():
+                if tracker.status(run_id) == "RUNNING":
+                    tracker.end(run_id, status)
+        tracker.end(run.parent_run_id, status)
+    finally:
+        if exc is None:
+            run.finish()
+        else:
+            run.release()
+
+
+@contextlib.contextmanager
+def running(tracker: Tracker, run: runs.RunFolder) -> Iterator[None]:
+    """The flow's work on an open run: on leaving, `close_run` with how it ended; an
+    interruption first asks the task threads to stop (`geoal.stop`)."""
+    try:
+        with stop.on_interrupt():
+            yield
+    except BaseException as exc:
+        close_run(tracker, run, exc)
+        raise
+    close_run(tracker, run, None)
 
 
 def backfill(tracker: Tracker, run_id: str, rows: pd.DataFrame, logged: set[int],
@@ -167,8 +211,8 @@ def lane_runner(cfg: ExperimentConfig) -> Iterator[tuple[TaskRunner, ExperimentC
     temporary one).
     """
     if cfg.runner.kind == "sequential":
-        with ThreadPoolTaskRunner(max_workers=1) as runner:
-            yield runner, cfg
+        with ThreadPoolTaskRunner(max_workers=1) as runner, stop.on_interrupt():
+            yield runner, cfg  # an interruption stops the running lane before the runner waits
         return
     from prefect import get_client
     from prefect_dask import DaskTaskRunner

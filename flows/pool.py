@@ -23,12 +23,13 @@ from prefect.cache_policies import NO_CACHE
 from prefect.futures import as_completed
 from prefect.task_runners import ThreadPoolTaskRunner
 
-from flows.common import RunResult, backfill, close_run, lane_runner, open_run, publish, setup
+from flows.common import RunResult, backfill, end_status, lane_runner, open_run, publish, running, setup
 from geoal import report
 from geoal.acquisition import get_strategy
 from geoal.config import ExperimentConfig
 from geoal.experiments import experiment
 from geoal.pool import Lane, fit_round, lanes, run_lane, training_set
+from geoal.runs import OtherVersion
 from geoal.store import RunStore, contained, write_csv, write_text
 from geoal.tracking import Tracker
 
@@ -71,16 +72,17 @@ def lane_task(config: ExperimentConfig, lane: Lane, round0: str, folder: str, ur
         tracker.log_metrics(run_id, metrics, step=r)
         logged.add(r)
 
-    ok = False
     try:
         zero = RunStore(round0).load_fit(0, training_set(dataset, []))
         rounds = run_lane(cfg, dataset, strategy, lane, zero, RunStore(folder), on_round)
         backfill(tracker, run_id, rounds, logged)
+        tracker.log_curves(run_id, rounds, report.ERROR)  # for `geoal compare`, one query
         for name in ("acquired.csv", "rounds.csv"):
             tracker.log_file(run_id, Path(folder) / name)
-        ok = True
-    finally:
-        tracker.end(run_id, ok)
+    except BaseException as exc:
+        tracker.end(run_id, end_status(exc))
+        raise
+    tracker.end(run_id)
     return folder
 
 
@@ -113,7 +115,7 @@ def comparison(config: ExperimentConfig, folder: str, uri: str, parent: str,
 @flow(name="pool-active-learning", task_runner=ThreadPoolTaskRunner(max_workers=1))
 def pool_active_learning(config: ExperimentConfig, uri: str | None = None,
                          outputs: str | None = None, fresh: bool = False,
-                         resume_other_version: bool = False) -> RunResult:
+                         other_version: OtherVersion = "refuse") -> RunResult:
     """Compare acquisition strategies on a pool experiment's pool (the ``acquisition`` section).
 
     Rerunning after a crash continues the unfinished run of the same config
@@ -124,18 +126,18 @@ def pool_active_learning(config: ExperimentConfig, uri: str | None = None,
         uri: MLflow tracking URI; None uses the project's store (or ``MLFLOW_TRACKING_URI``).
         outputs: root of the output folders; None uses the project's ``outputs/``.
         fresh: start a new run even if an unfinished run of this config exists.
-        resume_other_version: continue an unfinished run even if other code made it.
+        other_version: an unfinished run made by other code is refused (one line), continued
+            ("continue": ``--resume-other-version``) or left for a new run ("new": schedules).
     """
     cfg = setup(config)
     experiment(cfg).check()  # bad data, strategies or budget fail here, before any run exists
     acq, keys = cfg.acquisition, lanes(cfg)
-    tracker, run = open_run(cfg, "pool", uri, outputs, fresh, resume_other_version, children={
+    tracker, run = open_run(cfg, "pool", uri, outputs, fresh, other_version, children={
         lane.name: {"strategy": lane.strategy, "seed": lane.seed} for lane in keys})
     out = run.path
     log.info("parent run %s: %d strategies × %d seeds × %d rounds → %s", run.parent_run_id,
              len(acq.strategies), len(acq.seeds), acq.rounds, out)
-    ok = False
-    try:
+    with running(tracker, run):
         with lane_runner(cfg) as (runner, task_cfg):
             zero = {seed: runner.submit(round_zero, {
                 "config": task_cfg, "seed": seed, "folder": str(contained(out, f"seed-{seed}"))})
@@ -150,8 +152,5 @@ def pool_active_learning(config: ExperimentConfig, uri: str | None = None,
                 log.info("lane %s done: %d/%d lanes", lane_of[id(f)].name, done, len(futures))
         records = comparison.submit(cfg, str(out), tracker.uri, run.parent_run_id,
                                     [str(out / lane.name) for lane in keys]).result()
-        ok = True
-    finally:
-        close_run(tracker, run, ok)
     return RunResult(run.parent_run_id, tracker.experiment_id, str(out), run.resumed,
                      {"comparison": records}, "comparison", COLUMNS)

@@ -20,9 +20,10 @@ from prefect import flow, task
 from prefect.cache_policies import NO_CACHE
 from prefect.task_runners import ThreadPoolTaskRunner
 
-from flows.common import RunResult, backfill, close_run, open_run, publish, setup
+from flows.common import RunResult, backfill, open_run, publish, running, setup
 from geoal.config import ExperimentConfig
 from geoal.experiments import experiment
+from geoal.runs import OtherVersion
 from geoal.store import RunStore
 from geoal.stream import StreamRound, run_stream
 from geoal.tracking import Tracker
@@ -61,7 +62,7 @@ def stream_task(config: ExperimentConfig, folder: str, uri: str, run_id: str) ->
 @flow(name="stream-active-learning", task_runner=ThreadPoolTaskRunner(max_workers=1))
 def stream_active_learning(config: ExperimentConfig, uri: str | None = None,
                            outputs: str | None = None, fresh: bool = False,
-                           resume_other_version: bool = False) -> RunResult:
+                           other_version: OtherVersion = "refuse") -> RunResult:
     """Stream-based active learning on a stream experiment.
 
     Args:
@@ -70,22 +71,19 @@ def stream_active_learning(config: ExperimentConfig, uri: str | None = None,
         outputs: root of the output folders; None uses the project's ``outputs/``.
         fresh: start a new run even if an unfinished run of this config exists (otherwise it
             is continued).
-        resume_other_version: continue an unfinished run even if other code made it.
+        other_version: an unfinished run made by other code is refused (one line), continued
+            ("continue": ``--resume-other-version``) or left for a new run ("new": schedules).
     """
     cfg = setup(config)
     experiment(cfg).check()
-    tracker, run = open_run(cfg, "stream", uri, outputs, fresh, resume_other_version)
+    tracker, run = open_run(cfg, "stream", uri, outputs, fresh, other_version)
     log.info("parent run %s: up to %d retrainings → %s", run.parent_run_id, cfg.stream.rounds,
              run.path)
-    ok = False
-    try:
+    with running(tracker, run):
         folder = RunStore(stream_task.submit(cfg, str(run.path), tracker.uri,
                                              run.parent_run_id).result())
         tables = {name: folder.table(name).to_dict(orient="records")
                   for name in ("rounds", "trajectories")}
-        ok = True
-    finally:
-        close_run(tracker, run, ok)
     extra = [c for c in (tables["trajectories"][0] if tables["trajectories"] else {})
              if c not in (*COLUMNS, *_INTERNAL)]
     return RunResult(run.parent_run_id, tracker.experiment_id, str(run.path), run.resumed,

@@ -11,27 +11,34 @@
     geoal ui [--port N]                                   MLflow UI on the project's store
 
 Bad input (config, data, model file) gives one line on stderr naming the cause and the fix, exit
-status 2, no traceback, and nothing written: every `geoal.errors.GeoalError`. Nothing here is
+status 2, no traceback, and nothing written: every `geoal.errors.GeoalError`. SIGTERM and Ctrl-C
+stop a run within a training step (`geoal.stop`): its MLflow runs end as KILLED, its lock is
+released, its files are kept, and the same command continues it (exit status 143 / 130). Nothing here is
 experiment-specific: the experiment (`geoal.experiments`) checks itself and picks its loop.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import logging
 import os
+import signal
 import subprocess
 import sys
+import threading
 from pathlib import Path
 
 import geoal  # noqa: F401 — applies the offline defaults before anything else is imported
-from geoal import report, runs, settings
+from geoal import prefect_api, report, settings, stop
 from geoal.config import load_config
 from geoal.errors import ConfigError, GeoalError, ServerError
 from geoal.experiments import PoolExperiment, experiment
-from geoal.store import contained
 from geoal.tracking import check_store
+
+# geoal.runs and geoal.store import torch and Lightning (≈ 4 s): imported where a command needs
+# them, so that `geoal compare` and `geoal ui` start fast.
 
 log = logging.getLogger("geoal")
 
@@ -70,10 +77,13 @@ def _runner_overrides(args: argparse.Namespace) -> list[str]:
     return out
 
 
-def _check(cfg, fresh: bool, other_version: bool = False) -> None:
+def _check(cfg, fresh: bool, other_version: str = "refuse") -> None:
     """Everything a run can reject before Prefect or MLflow start: the experiment's own checks
     (data, strategies, budget, model shape), the tracking store, the checkpoints of an
     unfinished run to continue."""
+    from geoal import runs
+    from geoal.store import contained
+
     experiment(cfg).check()
     uri = settings.mlflow_tracking_uri()
     check_store(uri)
@@ -87,16 +97,39 @@ def _flow(cfg):
     return getattr(importlib.import_module(module), name)
 
 
+def _prefect_call(flow_fn, *args, **kwargs):
+    """Call a flow; a Prefect API that stops answering during it (after its client's retries,
+    about 3 minutes) becomes a `ServerError` saying how to continue."""
+    import httpx
+    from prefect.exceptions import PrefectHTTPStatusError
+
+    try:
+        return flow_fn(*args, **kwargs)
+    except (httpx.TransportError, PrefectHTTPStatusError) as err:
+        if stop.requested():  # interrupted first (Ctrl-C also reaches a server in the terminal)
+            raise KeyboardInterrupt from None
+        api = os.environ.get("PREFECT_API_URL")
+        raise ServerError(
+            f"the Prefect API at {api} stopped answering during the run ({err or type(err).__name__}); its "
+            "files are kept and its MLflow runs marked FAILED: start the server again (geoal "
+            "server) and rerun the same command to continue it (finished rounds are kept)"
+        ) from None
+
+
 def _run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config, [*args.set, *_runner_overrides(args)])
     if args.fresh and args.resume_other_version:
         raise ConfigError("run: --fresh starts a new run and --resume-other-version continues one; "
                           "give one of them")
-    _check(cfg, args.fresh, args.resume_other_version)
-    flow_fn = _flow(cfg)
-    if not os.environ.get("PREFECT_API_URL"):
-        log.info("starting Prefect's temporary local API (about 10 s; set PREFECT_API_URL to use a server)")
-    result = flow_fn(cfg, fresh=args.fresh, resume_other_version=args.resume_other_version)
+    other_version = "continue" if args.resume_other_version else "refuse"
+    _check(cfg, args.fresh, other_version)
+    with contextlib.ExitStack() as stack:
+        if not os.environ.get("PREFECT_API_URL"):  # before Prefect is imported (_flow)
+            log.info("starting a temporary Prefect API (a few seconds; set PREFECT_API_URL "
+                     "to use a server)")
+            stack.enter_context(prefect_api.temporary_api())
+        result = _prefect_call(_flow(cfg), cfg, fresh=args.fresh,
+                               other_version=other_version)
     print()
     print(report.markdown(result.table()))
     print(f"\nparent run {result.parent_run_id} (experiment '{cfg.name}', "
@@ -106,33 +139,14 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
-DEFAULT_PREFECT_API = "http://127.0.0.1:4200/api"
-"""Where ``geoal server`` serves the Prefect API, and where ``geoal serve`` looks for it."""
-
-
 def _server(args: argparse.Namespace) -> int:
     """``prefect server start`` on 127.0.0.1 (``--host`` to serve other hosts), analytics off,
     state under the project's PREFECT_HOME (set by `geoal.settings`)."""
     print(f"Prefect server on http://{args.host}:{args.port} (state in {os.environ['PREFECT_HOME']}; "
           f"Ctrl-C to stop). In another terminal: geoal serve CONFIG --interval SECONDS")
-    prefect = Path(sys.executable).with_name("prefect")
-    cmd = [str(prefect) if prefect.exists() else "prefect", "server", "start",
-           "--host", args.host, "--port", str(args.port), "--analytics-off"]
+    cmd = [prefect_api.prefect_command(), "server", "start", "--host", args.host,
+           "--port", str(args.port), "--analytics-off"]
     return subprocess.call(cmd)
-
-
-def _prefect_server(api: str, timeout: float = 5.0) -> None:
-    """Raise `ServerError` unless a Prefect server answers at ``api`` (``…/api``)."""
-    import urllib.request
-
-    try:
-        with urllib.request.urlopen(api.rstrip("/") + "/health", timeout=timeout):
-            pass
-    except (OSError, ValueError) as err:
-        raise ServerError(
-            f"no Prefect server answers at {api} ({getattr(err, 'reason', err)}); schedules need "
-            "a long-running server: start one with `geoal server` in another terminal (or set "
-            "PREFECT_API_URL to yours)") from None
 
 
 def _serve(args: argparse.Namespace) -> int:
@@ -145,8 +159,8 @@ def _serve(args: argparse.Namespace) -> int:
         raise ConfigError(f"serve: --interval must be a positive number of seconds, got {args.interval}")
     cfg = load_config(args.config, [*args.set, *_runner_overrides(args)])
     _check(cfg, fresh=True)  # an unfinished run's checkpoints are checked when a scheduled run starts
-    api = os.environ.get("PREFECT_API_URL") or DEFAULT_PREFECT_API
-    _prefect_server(api)
+    api = os.environ.get("PREFECT_API_URL") or prefect_api.DEFAULT_PREFECT_API
+    prefect_api.check_server(api)
     os.environ["PREFECT_API_URL"] = api  # before prefect reads its settings
     if args.cron:
         from prefect.schedules import Cron
@@ -159,7 +173,11 @@ def _serve(args: argparse.Namespace) -> int:
     print(f"serving deployment '{_flow(cfg).name}/{name}' on {api}: "
           f"{'cron ' + args.cron if args.cron else f'every {args.interval:g} s'} (Ctrl-C to stop); "
           f"runs are logged to {settings.mlflow_tracking_uri()}", flush=True)
-    _flow(cfg).serve(name=name, parameters={"config": cfg.model_dump(mode="json")},
+    # A scheduled run continues an unfinished run of the same code; one that other code made
+    # (the code was upgraded since) is left as it is and a new run starts: a schedule must not
+    # stall on it (each run would refuse with the other-version message).
+    _flow(cfg).serve(name=name, parameters={"config": cfg.model_dump(mode="json"),
+                                            "other_version": "new"},
                      cron=args.cron, interval=args.interval, print_starting_message=False)
     return 0
 
@@ -266,14 +284,33 @@ def _logging() -> None:
     os.environ.setdefault("PREFECT_LOGGING_LEVEL", "WARNING")  # before prefect is imported
 
 
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread like Ctrl-C's KeyboardInterrupt."""
+
+
+def _on_sigterm(signum, frame) -> None:
+    stop.request()
+    raise _Terminated
+
+
 def main(argv: list[str] | None = None) -> int:
     _logging()
     args = build_parser().parse_args(argv)
+    # Prefect's flow engine swaps in its own SIGTERM handler while a flow runs and, after the
+    # flow's cleanup, re-sends the signal to this one: the command then exits here, not by
+    # SIG_DFL (which would skip the cleanup that stops the temporary Prefect API).
+    if threading.current_thread() is threading.main_thread():  # signals reach the main thread
+        signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         return args.func(args)
     except GeoalError as err:
         print(f"geoal: error: {err}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt as err:
+        name = "SIGTERM" if isinstance(err, _Terminated) else "Ctrl-C"
+        print(f"geoal: interrupted by {name}: a run's MLflow runs end as KILLED and its files are "
+              "kept; the same command continues it", file=sys.stderr)
+        return 143 if isinstance(err, _Terminated) else 130
 
 
 if __name__ == "__main__":

@@ -32,6 +32,11 @@ class GeodesicError(GeoalError, RuntimeError):
     """A geodesic that cannot be computed (e.g. end points in disconnected graph components)."""
 
 
+class DiskError(GeoalError, OSError):
+    """A run file that cannot be written (disk full, quota, read-only); the message names the
+    file and the fix. What was written before it is complete (`geoal.store.atomic_write`)."""
+
+
 class RunError(GeoalError, ValueError):
     """A run folder that cannot be continued; the message names it and what to do."""
 

@@ -35,6 +35,7 @@ import numpy as np
 import pandas as pd
 import torch
 
+from geoal import stop
 from geoal.acquisition import Strategy, get_strategy
 from geoal.config import ExperimentConfig
 from geoal.data import Dataset
@@ -241,6 +242,7 @@ def run_lane(cfg: ExperimentConfig, dataset: Dataset, strategy: Strategy, lane: 
         log.info("  %-12s seed %d: rounds 0..%d done in an earlier flow run%s", lane.strategy,
                  lane.seed, state.round - 1, "" if state.round > cfg.acquisition.rounds else ", continuing")
     while state.round <= cfg.acquisition.rounds:
+        stop.check()
         metrics, next_state = lane_round(cfg, dataset, strategy, lane, store, state, round_zero)
         if on_round is not None:
             on_round(state.round, metrics)

@@ -17,26 +17,33 @@ round files (`geoal.store`, read by `geoal.pool` and `geoal.stream`) say which r
 A rerun of a finished experiment starts a new run. Two processes never share a folder: the flow
 holds an exclusive ``flock`` on ``<folder>/.lock`` (which holds its pid) while it runs — the
 kernel drops it when the process dies — and a second run of the same config while the first is
-alive refuses, naming the first's pid, instead of computing its lanes again.
+alive refuses, naming the first's pid, instead of computing its lanes again; `claiming`
+serialises the look-and-create step, so this holds for two commands started at the same instant.
 
 No MLflow or Prefect here (the flows pair the folder with the Tracker).
 """
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import functools
 import hashlib
 import json
+import logging
 import os
 import subprocess
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
 from geoal.config import ExperimentConfig
 from geoal.errors import CheckpointError, RunError
 from geoal.model.iwae import read_checkpoint
 from geoal.store import write_text
+
+log = logging.getLogger(__name__)
 
 RUN_FILE = "run.json"
 LOCK_FILE = ".lock"
@@ -188,23 +195,36 @@ def describe(code: dict | None) -> str:
     return text
 
 
-def _check_code(folder: Path, rec: dict, other_version: bool) -> None:
-    if not other_version and not same_code(rec.get("code"), code_version()):
-        raise RunError(
-            f"{folder}: the unfinished run to continue was made by {describe(rec.get('code'))}, "
-            f"this is {describe(code_version())}; rerun with --fresh to start a new run, or with "
-            "--resume-other-version to continue it anyway (its finished rounds keep the other "
-            "version's numbers)")
+OtherVersion = Literal["refuse", "continue", "new"]
+"""What to do with an unfinished run that other code made: refuse (one line naming both
+versions; the default), continue it anyway (``--resume-other-version``), or leave it and start a
+new run (scheduled runs: a schedule must not stall on a run an upgrade left behind)."""
 
 
-def claim(root: Path, key: str, uri: str, other_version: bool = False) -> RunFolder | None:
-    """Lock and return the newest unfinished run folder with this key and store; None when
-    there is none (start a new run).
+def _usable(folder: Path, rec: dict, other_version: OtherVersion) -> bool:
+    """Whether the unfinished run in ``folder`` may be continued by this code."""
+    if other_version == "continue" or same_code(rec.get("code"), code_version()):
+        return True
+    if other_version == "new":
+        log.info("leaving the unfinished run in %s as it is (made by %s, this is %s); starting "
+                 "a new run", folder, describe(rec.get("code")), describe(code_version()))
+        return False
+    raise RunError(
+        f"{folder}: the unfinished run to continue was made by {describe(rec.get('code'))}, "
+        f"this is {describe(code_version())}; rerun with --fresh to start a new run, or with "
+        "--resume-other-version to continue it anyway (its finished rounds keep the other "
+        "version's numbers)")
+
+
+def claim(root: Path, key: str, uri: str, other_version: OtherVersion = "refuse"
+          ) -> RunFolder | None:
+    """Lock and return the newest unfinished run folder with this key and store that this code
+    may continue (`OtherVersion`); None when there is none (start a new run).
 
     Raises:
         RunError: a live process holds that run (two runs of one config at once).
         RunError: that run was made by other code (`code_version`) and ``other_version`` is
-            not set (the lock is released).
+            "refuse" (the lock is released).
     """
     for folder in unfinished(root, key, uri):
         lock = _try_lock(folder)
@@ -215,15 +235,18 @@ def claim(root: Path, key: str, uri: str, other_version: bool = False) -> RunFol
             lock.close()
             continue
         try:
-            _check_code(folder, rec, other_version)
+            usable = _usable(folder, rec, other_version)
         except RunError:
             lock.close()
             raise
-        return RunFolder(folder, rec, resumed=True, _lock=lock)
+        if usable:
+            return RunFolder(folder, rec, resumed=True, _lock=lock)
+        lock.close()
     return None
 
 
-def precheck(root: Path, key: str, uri: str, other_version: bool = False) -> Path | None:
+def precheck(root: Path, key: str, uri: str, other_version: OtherVersion = "refuse"
+             ) -> Path | None:
     """The folder `claim` would continue, its code and checkpoints checked (`check_checkpoints`),
     or None. Takes no lock: for a command-line check before the flow starts."""
     for folder in unfinished(root, key, uri):
@@ -231,10 +254,21 @@ def precheck(root: Path, key: str, uri: str, other_version: bool = False) -> Pat
         if lock is None:
             raise _held(folder)
         lock.close()
-        _check_code(folder, _record(folder) or {}, other_version)
-        check_checkpoints(folder)
-        return folder
+        if _usable(folder, _record(folder) or {}, other_version):
+            check_checkpoints(folder)
+            return folder
     return None
+
+
+@contextlib.contextmanager
+def claiming(root: Path, key: str) -> Iterator[None]:
+    """Hold ``root/.claim-<key>`` (an exclusive ``flock``, waited for) while a process looks for
+    a run to continue and creates one: two commands started at once cannot both find nothing
+    and both start a run; the second then finds the first's held folder (`claim` refuses)."""
+    root.mkdir(parents=True, exist_ok=True)
+    with open(root / f".claim-{key}", "a") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)  # released when the file is closed
+        yield
 
 
 def create(root: Path, key: str, uri: str, parent_run_id: str,

@@ -15,6 +15,7 @@ No MLflow or Prefect here.
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import zipfile
@@ -26,7 +27,7 @@ import numpy as np
 import pandas as pd
 import torch
 
-from geoal.errors import CheckpointError, RunError
+from geoal.errors import CheckpointError, DiskError, RunError
 from geoal.fit import Fit
 from geoal.model import load_model, save_model
 
@@ -47,14 +48,32 @@ def contained(root: str | Path, *parts: str) -> Path:
     return path
 
 
+_DISK_FULL = (errno.ENOSPC, errno.EDQUOT, errno.EROFS)
+
+
 def atomic_write(path: Path, write: Callable[[BinaryIO], None]) -> Path:
-    """Write ``path`` through ``write(handle)`` on a temporary sibling, then rename it into place."""
+    """Write ``path`` through ``write(handle)`` on a temporary sibling, flushed to the disk
+    (``fsync``: a full disk fails here, not after the rename), then renamed into place.
+
+    Raises:
+        DiskError: the disk is full or read-only (the temporary file is removed; ``path`` is
+            as it was).
+    """
     path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp")
     try:
         with open(tmp, "wb") as fh:
             write(fh)
+            fh.flush()
+            os.fsync(fh.fileno())
         os.replace(tmp, path)
+    except OSError as err:
+        if err.errno in _DISK_FULL:
+            raise DiskError(
+                f"{path}: cannot be written ({err.strerror}); free space under {path.parent} "
+                "(or make it writable) and rerun the same command: the run continues from its "
+                "last complete file") from None
+        raise
     finally:
         tmp.unlink(missing_ok=True)
     return path

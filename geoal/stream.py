@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from geoal import stop
 from geoal.config import ExperimentConfig, StreamConfig
 from geoal.fit import Fit, fit
 from geoal.geometry import Geodesic, GeodesicOptions, geodesic, resample
@@ -136,6 +137,7 @@ def trajectories(fit_: Fit, oracle: Oracle, cfg: StreamConfig,
     graph_latents = fit_.latents[::step]
     out = []
     for pair in pairs(len(anchors), cfg.cyclic):
+        stop.check()  # a geodesic takes seconds (the pendulum's ≈ 12 s)
         g = geodesic(model.embedding, anchors[pair.i], anchors[pair.j], method=cfg.geodesic_method,
                      n_points=cfg.geodesic_points, latents=graph_latents, options=opts)
         points = resample(g.points, cfg.frames)  # (F, d), equal latent arc length
@@ -302,6 +304,7 @@ def run_stream(cfg: ExperimentConfig, x0: np.ndarray, oracle: Oracle, store: Run
                  "" if state.stopped else ", continuing")
     rounds = []
     while not state.stopped:
+        stop.check()
         record, state = stream_round(cfg, x0, oracle, store, state, seed, round_metrics)
         rounds.append(record)
         if on_round is not None:

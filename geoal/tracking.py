@@ -13,6 +13,7 @@ SQLite under several writers raises "database is locked" now and then: every wri
 
 from __future__ import annotations
 
+import fcntl
 import functools
 import json
 import logging
@@ -37,10 +38,25 @@ log = logging.getLogger(__name__)
 T = TypeVar("T")
 
 _RETRIES = 8
+CURVES = "geoal.curves"
+"""The tag holding a lane's error curves as JSON (`Tracker.log_curves`)."""
+SEARCH_PAGE = 5000
+"""Runs per search page (MLflow allows up to 50 000)."""
+MAX_TAG_VAL_LENGTH = 8000
+"""MLflow's limit on a tag value (mlflow.utils.validation, MLflow 3)."""
+
+
+def _unreachable(err: MlflowException) -> bool:
+    """Whether an MLflow error says its tracking server did not answer (after the client's own
+    retries, ``MLFLOW_HTTP_REQUEST_MAX_RETRIES``) or answered with a server error."""
+    text = str(err)
+    return text.startswith("API request to") and (
+        "failed with exception" in text or "failed with error code 5" in text)
 
 
 def _retry(fn: Callable[..., T]) -> Callable[..., T]:
-    """Retry an MLflow write on "database is locked" (sqlite with concurrent writers)."""
+    """Retry an MLflow call on "database is locked" (sqlite with concurrent writers); a tracking
+    server that stopped answering becomes a `TrackingError` saying how to continue."""
 
     @functools.wraps(fn)
     def wrapped(*args, **kwargs):
@@ -48,6 +64,13 @@ def _retry(fn: Callable[..., T]) -> Callable[..., T]:
             try:
                 return fn(*args, **kwargs)
             except MlflowException as err:
+                if _unreachable(err):
+                    uri = getattr(args[0], "uri", "the tracking server") if args else "?"
+                    raise TrackingError(
+                        f"MLflow tracking server {uri} stopped answering ({str(err)[:160]}…); "
+                        "the run's files are kept: once the server is back, rerun the same "
+                        "command — the run continues and its lost writes are filled in from "
+                        "its files") from None
                 if "locked" not in str(err).lower() or attempt == _RETRIES - 1:
                     raise
                 time.sleep(0.05 * 2**attempt)
@@ -87,10 +110,23 @@ def check_store(uri: str, timeout: float = 5.0) -> None:
                 "point MLFLOW_TRACKING_URI at a writable sqlite:///…/mlflow.db") from None
 
 
+def client(uri: str) -> MlflowClient:
+    """An `MlflowClient` of ``uri``. A sqlite store is opened under an exclusive ``flock`` on
+    ``<db>.lock``: opening a store creates or migrates its schema, and two processes doing that
+    at once on a new file both fail (measured: two `geoal run` started together on a fresh
+    machine crashed in alembic with "table _alembic_tmp_tags already exists")."""
+    if not uri.startswith("sqlite:///"):
+        return MlflowClient(tracking_uri=uri)
+    db = Path(uri.removeprefix("sqlite:///"))
+    db.parent.mkdir(parents=True, exist_ok=True)
+    with open(db.with_name(db.name + ".lock"), "a") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)  # released when the file is closed
+        return MlflowClient(tracking_uri=uri)  # opens (creates, migrates) the store now
+
+
 def experiment_names(uri: str) -> list[str]:
     """The experiments of a store (MLflow's empty "Default" left out), without creating any."""
-    return [e.name for e in MlflowClient(tracking_uri=uri).search_experiments()
-            if e.name != "Default"]
+    return [e.name for e in client(uri).search_experiments() if e.name != "Default"]
 
 
 def artifact_root(uri: str) -> str | None:
@@ -115,9 +151,7 @@ class Tracker:
 
     def __init__(self, experiment: str, uri: str | None = None):
         self.uri = uri or settings.mlflow_tracking_uri()
-        if self.uri.startswith("sqlite:///"):
-            Path(self.uri.removeprefix("sqlite:///")).parent.mkdir(parents=True, exist_ok=True)
-        self.client = MlflowClient(tracking_uri=self.uri)
+        self.client = client(self.uri)
         self.experiment_id = self._experiment(experiment)
 
     @_retry
@@ -160,21 +194,29 @@ class Tracker:
         return run.info.run_id
 
     @_retry
-    def end(self, run_id: str, ok: bool = True) -> None:
-        """Mark a run FINISHED (or FAILED)."""
-        self.client.set_terminated(run_id, status="FINISHED" if ok else "FAILED")
+    def end(self, run_id: str, status: str = "FINISHED") -> None:
+        """End a run: ``FINISHED``, ``FAILED`` or ``KILLED`` (interrupted)."""
+        self.client.set_terminated(run_id, status=status)
 
     @_retry
     def reopen(self, run_id: str) -> None:
         """Mark a run RUNNING again (a resumed flow run continues it)."""
         self.client.update_run(run_id, status="RUNNING")
 
+    @_retry
     def exists(self, run_id: str) -> bool:
         """Whether the store holds a live (not deleted) run with this id."""
         try:
             return self.client.get_run(run_id).info.lifecycle_stage == "active"
-        except MlflowException:
+        except MlflowException as err:
+            if _unreachable(err):
+                raise
             return False
+
+    @_retry
+    def status(self, run_id: str) -> str:
+        """A run's status: RUNNING, FINISHED, FAILED or KILLED."""
+        return self.client.get_run(run_id).info.status
 
     # ------------------------------------------------------------------ values
 
@@ -200,13 +242,53 @@ class Tracker:
 
     # ------------------------------------------------------------------ reading
 
+    @_retry
     def metric_history(self, run_id: str, key: str) -> list[tuple[int, float]]:
         """(step, value) pairs of a metric, by step."""
         return sorted((m.step, m.value) for m in self.client.get_metric_history(run_id, key))
 
+    @_retry
     def steps(self, run_id: str, key: str) -> set[int]:
         """The steps at which a metric was logged."""
         return {m.step for m in self.client.get_metric_history(run_id, key)}
+
+    @_retry
+    def log_curves(self, run_id: str, rounds: pd.DataFrame, prefix: str) -> None:
+        """The columns of ``rounds`` (one row per round) that start with ``prefix``, as one JSON
+        tag `CURVES` (``{"step": [...], key: [...]}``) beside their metric histories: what
+        `child_histories` reads in one query instead of a history call per run and key. Left
+        out when longer than MLflow's tag limit (the histories are read instead)."""
+        keys = [c for c in rounds.columns if c.startswith(prefix)]
+        curves = {"step": rounds["round"].astype(int).tolist(),
+                  **{k: rounds[k].astype(float).tolist() for k in keys}}
+        text = json.dumps(curves, allow_nan=False) if all(
+            _finite(v) for k in keys for v in curves[k]) else None
+        if text is not None and len(text) <= MAX_TAG_VAL_LENGTH:
+            self.client.set_tag(run_id, CURVES, text)
+
+    def _curves(self, run, prefix: str) -> dict[str, list]:
+        """A child run's curves as columns (``step`` and each key starting with ``prefix``):
+        its `CURVES` tag if present, else its metric histories."""
+        text = run.data.tags.get(CURVES)
+        if text is not None:
+            return {k: v for k, v in json.loads(text).items()
+                    if k == "step" or k.startswith(prefix)}
+        keys = [k for k in run.data.metrics if k.startswith(prefix)]
+        frame = (pd.DataFrame({k: dict(self.metric_history(run.info.run_id, k)) for k in keys})
+                 .rename_axis("step").reset_index())
+        return {k: frame[k].tolist() for k in frame.columns}
+
+    @_retry
+    def _search(self, filter_string: str) -> list:
+        """Every run of the experiment matching ``filter_string`` (all pages)."""
+        out, token = [], None
+        while True:
+            page = self.client.search_runs([self.experiment_id], filter_string=filter_string,
+                                           max_results=SEARCH_PAGE, page_token=token)
+            out += list(page)
+            token = page.token
+            if not token:
+                return out
 
     def child_histories(self, prefix: str, tags: tuple[str, ...] = (), role: str = "lane"
                         ) -> pd.DataFrame:
@@ -214,25 +296,37 @@ class Tracker:
         finished parent run of the experiment, as one table: a row per (parent run, child run,
         step) with parent_run_id, config_digest and start_time of the parent, the child's
         ``tags`` (as strings), ``step`` and every metric whose key starts with ``prefix``.
-        Empty when there is none."""
-        flt = "tags.`geoal.role` = 'parent' and attributes.status = 'FINISHED'"
-        rows = []
-        for parent in self.client.search_runs([self.experiment_id], filter_string=flt,
-                                              max_results=5000):
-            for child in self.children(parent.info.run_id):
-                if child.info.status != "FINISHED" or child.data.tags.get("geoal.role") != role:
-                    continue
-                keys = [k for k in child.data.metrics if k.startswith(prefix)]
-                frame = pd.DataFrame({k: dict(self.metric_history(child.info.run_id, k))
-                                      for k in keys}).rename_axis("step").reset_index()
-                head = {"parent_run_id": parent.info.run_id,
-                        "config_digest": parent.data.tags.get("config_digest", ""),
-                        "start_time": parent.info.start_time,
-                        **{t: child.data.tags.get(t, "") for t in tags}}
-                for i, (k, v) in enumerate(head.items()):
-                    frame.insert(i, k, v)
-                rows.append(frame)
-        return pd.concat(rows, ignore_index=True) if rows else pd.DataFrame()
+        Empty when there is none. Two searches (parents, children) when the children carry
+        their `CURVES` tag (`log_curves`)."""
+        parents = {p.info.run_id: p for p in self._search(
+            "tags.`geoal.role` = 'parent' and attributes.status = 'FINISHED'")}
+        columns: dict[str, list] = {}
+        heads: list[tuple[str, dict, int]] = []  # (parent id, head values, rows) per child
+        total = 0  # rows so far
+        for child in self._search(f"tags.`geoal.role` = '{role}' and attributes.status = 'FINISHED'"):
+            parent = parents.get(child.data.tags.get("mlflow.parentRunId", ""))
+            if parent is None:
+                continue
+            curves = self._curves(child, prefix)
+            n = len(curves["step"])
+            for k, v in curves.items():  # a key missing in earlier lanes is padded with NaN
+                columns.setdefault(k, [float("nan")] * total).extend(v)
+            for k, v in columns.items():
+                if k not in curves:
+                    v.extend([float("nan")] * n)
+            total += n
+            heads.append((parent.info.run_id,
+                          {"parent_run_id": parent.info.run_id,
+                           "config_digest": parent.data.tags.get("config_digest", ""),
+                           "start_time": parent.info.start_time,
+                           **{t: child.data.tags.get(t, "") for t in tags}}, n))
+        if not heads:
+            return pd.DataFrame()
+        head = {k: [h[1][k] for h in heads for _ in range(h[2])] for k in heads[0][1]}
+        out = pd.DataFrame({**head, "step": columns.pop("step"), **columns})
+        order = {rid: i for i, rid in enumerate(parents)}  # newest parent first, as searched
+        return out.sort_values("parent_run_id", key=lambda c: c.map(order), kind="stable",
+                               ignore_index=True)
 
     def children(self, parent_id: str) -> list:
         """The child runs of a parent run."""

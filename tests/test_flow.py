@@ -140,6 +140,28 @@ def test_pendulum_run_rejects_a_model_that_does_not_fit_before_any_run(tmp_path,
     assert not (tmp_path / "mlflow.db").exists()
 
 
+def test_the_curves_tag_equals_the_metric_histories(flow_runs):
+    """`geoal compare` reads each lane's curves from one tag (one search for all lanes); with
+    the tag gone it reads the metric histories: the same table, the same numbers."""
+    from geoal.tracking import CURVES
+
+    _, tracker, first, _ = flow_runs
+    fast = tracker.child_histories(report.ERROR, ("strategy", "seed"))
+    lanes = tracker.children(first.parent_run_id)
+    assert lanes and all(CURVES in run.data.tags for run in lanes)
+    for run in lanes:
+        tracker.client.delete_tag(run.info.run_id, CURVES)
+    try:
+        slow = tracker.child_histories(report.ERROR, ("strategy", "seed"))
+    finally:
+        for run in lanes:
+            tracker.client.set_tag(run.info.run_id, CURVES, run.data.tags[CURVES])
+    assert len(fast) > 0 and list(fast.columns) == list(slow.columns)
+    key = ["parent_run_id", "strategy", "seed", "step"]
+    pd.testing.assert_frame_equal(fast.sort_values(key, ignore_index=True),
+                                  slow.sort_values(key, ignore_index=True), check_dtype=False)
+
+
 def test_compare_reads_every_finished_run_back_from_mlflow(flow_runs, capsys, monkeypatch):
     """The two flow runs (toy data; the same arrays as a user's .npz — two configs) as one
     table: lanes read back from the child runs equal each run's own comparison."""

@@ -60,3 +60,24 @@ def test_a_fit_round_trips_with_its_latents(trained_toy, tmp_path):
     (tmp_path / "round-2" / "metrics.json").write_text("{")
     with pytest.raises(CheckpointError, match="unreadable round metrics"):
         store.load_fit(2, x)
+
+
+def test_a_full_disk_is_one_clear_error_and_leaves_the_old_file(tmp_path, monkeypatch):
+    """ENOSPC while a file is written: `DiskError` naming the file and the fix; the previous
+    version of the file stays whole and no temporary file is left (the real tmpfs case is in
+    tests/test_faults.py)."""
+    import errno
+
+    from geoal.errors import DiskError
+
+    path = write_text(tmp_path / "rounds.csv", "round\n0\n")
+
+    def full(handle):
+        handle.write(b"round\n0\n1")
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    with pytest.raises(DiskError, match=r"rounds\.csv: cannot be written \(No space left on "
+                                        r"device\); free space"):
+        atomic_write(path, full)
+    assert path.read_text() == "round\n0\n"
+    assert [p.name for p in tmp_path.iterdir()] == ["rounds.csv"]

@@ -86,3 +86,31 @@ def test_the_progress_bar_counts_a_phases_steps_and_follows_ci(toy_data, capsys,
     assert not show_progress(None)  # CI=true: quiet whatever the terminal
     monkeypatch.setenv("CI", "")
     assert show_progress(None) == sys.stderr.isatty()
+
+
+def test_a_stop_request_ends_training_at_its_next_step(toy_data):
+    """`geoal.stop.request` (what a SIGTERM or Ctrl-C of the command sends the task threads)
+    ends a training in another thread after one step, with `Interrupted`, not at its end."""
+    import threading
+
+    from geoal import stop
+
+    x = torch.as_tensor(toy_data.train)
+    cfg = tiny_config(warmup_steps=100_000)  # minutes if it ran to the end
+    outcome: dict = {}
+
+    def train() -> None:
+        try:
+            train_iwae(cfg, x)
+        except stop.Interrupted as err:
+            outcome["err"] = err
+
+    stop.request()
+    try:
+        worker = threading.Thread(target=train)
+        worker.start()
+        worker.join(timeout=60)
+        assert not worker.is_alive() and isinstance(outcome.get("err"), stop.Interrupted)
+    finally:
+        stop.clear()
+    assert not stop.requested()

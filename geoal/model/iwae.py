@@ -154,10 +154,9 @@ def save_model(model: IWAE, path: str | Path, meta: dict | None = None) -> Path:
         "state_dict": model.state_dict(),
         "meta": meta or {},
     }
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    torch.save(blob, tmp)
-    tmp.replace(path)
-    return path
+    from geoal.store import atomic_write  # here: geoal.store imports this module
+
+    return atomic_write(path, lambda fh: torch.save(blob, fh))
 
 
 def read_checkpoint(path: str | Path) -> dict:

@@ -31,6 +31,7 @@ import torch
 from lightning.pytorch.callbacks import TQDMProgressBar
 from torch.utils.data import DataLoader, TensorDataset
 
+from geoal import stop
 from geoal.config import ExperimentConfig, TrainConfig
 from geoal.model.iwae import IWAE, reconstruction_error
 from geoal.seeding import derive_seed
@@ -94,6 +95,15 @@ class _History(L.Callback):
             self.sink.append(
                 {"phase": self.phase, "step": trainer.global_step, "neg_bound": float(value)}
             )
+
+
+class _Stop(L.Callback):
+    """Ends the training with `geoal.stop.Interrupted` at the first step after a stop request
+    (Lightning tears the Trainer down and re-raises it; a KeyboardInterrupt would make it call
+    ``exit(1)`` in this thread instead)."""
+
+    def on_train_batch_end(self, *_) -> None:
+        stop.check()
 
 
 class _StepBar(TQDMProgressBar):
@@ -164,7 +174,7 @@ def _fit(
         enable_progress_bar=show_progress(cfg.progress_bar),
         num_sanity_val_steps=0,
         deterministic=True,
-        callbacks=[_History(phase, history)]
+        callbacks=[_History(phase, history), _Stop()]
         + ([_StepBar(phase)] if show_progress(cfg.progress_bar) else []),
     )
     trainer.fit(IWAEModule(model, cfg, x_train, steps), loader)
