@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import logging
 import os
+import sys
 from pathlib import Path
 
 #: The project root: the folder holding pyproject.toml when geoal is installed in editable mode,
@@ -45,13 +46,27 @@ def apply_defaults() -> None:
         os.environ.setdefault(key, value)
 
 
+class _Stderr(logging.StreamHandler):
+    """A handler writing to ``sys.stderr`` as it is when a line is logged, not as it was when
+    the handler was made (pytest's capture, or a tool, may have replaced and closed that one:
+    measured, "--- Logging error ---" tracebacks in captured output)."""
+
+    @property
+    def stream(self):
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, value) -> None:
+        pass
+
+
 def configure_logging() -> None:
     """geoal's progress lines (logger ``geoal``, INFO) on stderr, once per process: the command
     line's process and every Dask worker that runs a task (`flows.common.setup`)."""
     geoal_log = logging.getLogger("geoal")
     if geoal_log.handlers:
         return
-    handler = logging.StreamHandler()
+    handler = _Stderr()
     handler.setFormatter(logging.Formatter("%(message)s"))
     geoal_log.addHandler(handler)
     geoal_log.setLevel(logging.INFO)

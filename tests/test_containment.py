@@ -90,10 +90,10 @@ def test_a_run_made_by_other_code_is_not_continued_unless_asked(store, capsys): 
     again = runs.claim(root, key, tracker.uri, other_version="continue")  # the refusal freed the lock
     assert again is not None and again.path == run.path
     again.release()
-    _fails(capsys, ["run", "configs/toy-quick.yaml", "--fresh", "--resume-other-version"],
-           "give one of them")
     assert runs.claim(root, key, tracker.uri, other_version="new") is None  # left, as schedules do
     assert _snapshot(tmp_path, tracker) == before
+    _fails(capsys, ["run", "configs/toy-quick.yaml", "--fresh", "--resume-other-version"],
+           "give one of them")
 
 
 def test_a_second_run_of_a_live_run_says_who_holds_it(store, capsys):  # noqa: F811
