@@ -33,7 +33,7 @@ class _Reported(logging.Filter):
     def filter(self, record: logging.LogRecord) -> bool:
         exc = record.exc_info[1] if record.exc_info else None
         return not (isinstance(exc, GeoalError | stop.Interrupted | httpx.TransportError)
-                    or "Interrupted: stopped on request" in record.getMessage())
+                    or stop.MESSAGE in record.getMessage())
 
 
 for _name in ("prefect.task_runs", "prefect.flow_runs"):

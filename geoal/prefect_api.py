@@ -43,7 +43,7 @@ def prefect_command() -> str:
 
 
 def answers(api: str, timeout: float = 5.0) -> bool:
-    """Whether a Prefect server answers ``<api>/health``."""
+    """Whether a server answers ``<api>/health`` (a Prefect API's, or an MLflow server's)."""
     try:
         with urllib.request.urlopen(api.rstrip("/") + "/health", timeout=timeout):
             return True
@@ -67,7 +67,8 @@ def _die_with_parent() -> None:
         pass
 
 
-def _free_port() -> int:
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that is free now."""
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
@@ -82,7 +83,7 @@ def temporary_api() -> Iterator[str]:
     Raises:
         ServerError: the server did not answer within `STARTUP_SECONDS`.
     """
-    port = _free_port()
+    port = free_port()
     api = f"http://127.0.0.1:{port}/api"
     cmd = [prefect_command(), "server", "start", "--host", "127.0.0.1", "--port", str(port),
            "--no-ui", "--analytics-off"]

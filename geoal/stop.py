@@ -18,6 +18,8 @@ import threading
 from collections.abc import Iterator
 
 _REQUESTED = threading.Event()
+MESSAGE = "stopped on request (SIGTERM or Ctrl-C)"
+"""The text of every `Interrupted` (`flows.common` hides Prefect's lines quoting it)."""
 
 
 class Interrupted(Exception):
@@ -41,7 +43,7 @@ def requested() -> bool:
 def check() -> None:
     """Raise `Interrupted` if a stop was requested."""
     if _REQUESTED.is_set():
-        raise Interrupted("stopped on request (SIGTERM or Ctrl-C)")
+        raise Interrupted(MESSAGE)
 
 
 def interrupted(exc: BaseException | None) -> bool:

@@ -300,30 +300,21 @@ class Tracker:
         their `CURVES` tag (`log_curves`)."""
         parents = {p.info.run_id: p for p in self._search(
             "tags.`geoal.role` = 'parent' and attributes.status = 'FINISHED'")}
-        columns: dict[str, list] = {}
-        heads: list[tuple[str, dict, int]] = []  # (parent id, head values, rows) per child
-        total = 0  # rows so far
+        records = []  # one per (lane, round); a key a lane lacks becomes NaN
         for child in self._search(f"tags.`geoal.role` = '{role}' and attributes.status = 'FINISHED'"):
             parent = parents.get(child.data.tags.get("mlflow.parentRunId", ""))
             if parent is None:
                 continue
+            head = {"parent_run_id": parent.info.run_id,
+                    "config_digest": parent.data.tags.get("config_digest", ""),
+                    "start_time": parent.info.start_time,
+                    **{t: child.data.tags.get(t, "") for t in tags}}
             curves = self._curves(child, prefix)
-            n = len(curves["step"])
-            for k, v in curves.items():  # a key missing in earlier lanes is padded with NaN
-                columns.setdefault(k, [float("nan")] * total).extend(v)
-            for k, v in columns.items():
-                if k not in curves:
-                    v.extend([float("nan")] * n)
-            total += n
-            heads.append((parent.info.run_id,
-                          {"parent_run_id": parent.info.run_id,
-                           "config_digest": parent.data.tags.get("config_digest", ""),
-                           "start_time": parent.info.start_time,
-                           **{t: child.data.tags.get(t, "") for t in tags}}, n))
-        if not heads:
+            records += [{**head, **{k: v[i] for k, v in curves.items()}}
+                        for i in range(len(curves["step"]))]
+        if not records:
             return pd.DataFrame()
-        head = {k: [h[1][k] for h in heads for _ in range(h[2])] for k in heads[0][1]}
-        out = pd.DataFrame({**head, "step": columns.pop("step"), **columns})
+        out = pd.DataFrame.from_records(records)
         order = {rid: i for i, rid in enumerate(parents)}  # newest parent first, as searched
         return out.sort_values("parent_run_id", key=lambda c: c.map(order), kind="stable",
                                ignore_index=True)

@@ -22,17 +22,16 @@ import fcntl
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
-import urllib.request
 from pathlib import Path
 
 import pandas as pd
 import pytest
 import yaml
 
+from geoal.prefect_api import answers, free_port
 from geoal.runs import LOCK_FILE
 from geoal.tracking import Tracker
 from tests.test_resume import CONFIG, LANES, R
@@ -58,20 +57,6 @@ def _config(root: Path) -> Path:
     path = root / "resume.yaml"
     path.write_text(yaml.safe_dump(CONFIG))
     return path
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _answers(url: str) -> bool:
-    try:
-        with urllib.request.urlopen(url, timeout=1):
-            return True
-    except OSError:
-        return False
 
 
 def _run_folder(env: dict) -> Path | None:
@@ -166,17 +151,18 @@ def reference(tmp_path_factory) -> Path:
 def test_an_interrupted_run_ends_killed_and_a_rerun_continues(reference, tmp_path, sig, code,
                                                               group):
     """SIGTERM to the process (as `kill` sends it) or SIGINT to its process group (Ctrl-C in a
-    terminal): out within seconds, MLflow runs KILLED, the lock free, a rerun continues."""
+    terminal): out within a round, MLflow runs KILLED, the lock free, a rerun continues."""
     config, env = _config(tmp_path), _env(tmp_path)
     proc = _start(config, env)
     folder = _wait_for(proc, env)
-    before = _models(folder)
-    t0 = time.monotonic()
+    rows = sum(_rounds_done(folder, lane) for lane in LANES)
     (os.killpg if group else os.kill)(proc.pid, sig)
-    _, err = proc.communicate(timeout=120)
-    seconds = time.monotonic() - t0
+    _, err = proc.communicate(timeout=120)  # a guard against a hang, not a measurement
     assert proc.returncode == code, err[-2000:]
-    assert seconds < 30, f"the run took {seconds:.0f} s to stop"
+    # The running lane stops within a training step: at most the round it was finishing when
+    # the signal came is added (without the stop request it trained on to the end of the lane).
+    assert sum(_rounds_done(folder, lane) for lane in LANES) <= rows + 1
+    before = _models(folder)
     assert "interrupted by" in err and "Traceback" not in err, err[-2000:]
     record = json.loads((folder / "run.json").read_text())
     tracker = Tracker(CONFIG["name"], env["MLFLOW_TRACKING_URI"])
@@ -259,13 +245,13 @@ def test_a_full_disk_gives_one_error_and_a_rerun_continues(reference, tmp_path):
 
 
 @contextlib.contextmanager
-def _server(cmd: list[str], health: str, log: Path, timeout: float = 120):
-    """A server process (its own session) answering ``health``; stopped on leaving."""
+def _server(cmd: list[str], url: str, log: Path, timeout: float = 120):
+    """A server process (its own session) answering ``<url>/health``; stopped on leaving."""
     with open(log, "ab") as out:
         proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT,
                                 start_new_session=True)
     deadline = time.monotonic() + timeout
-    while not _answers(health):
+    while not answers(url, timeout=1):
         assert proc.poll() is None and time.monotonic() < deadline, log.read_text()[-2000:]
         time.sleep(0.2)
     try:
@@ -284,14 +270,14 @@ def _prefect(root: Path, port: int):
     api = f"http://127.0.0.1:{port}/api"
     cmd = [str(Path(sys.executable).with_name("prefect")), "server", "start", "--host",
            "127.0.0.1", "--port", str(port), "--no-ui", "--analytics-off"]
-    return _server(cmd, f"{api}/health", root / "prefect.log"), api
+    return _server(cmd, api, root / "prefect.log"), api
 
 
 def _mlflow(root: Path, port: int):
     cmd = [sys.executable, "-m", "mlflow", "server", "--host", "127.0.0.1", "--port", str(port),
            "--backend-store-uri", f"sqlite:///{root / 'server.db'}",
            "--artifacts-destination", str(root / "artifacts"), "--workers", "1"]
-    return _server(cmd, f"http://127.0.0.1:{port}/health", root / "mlflow.log")
+    return _server(cmd, f"http://127.0.0.1:{port}", root / "mlflow.log")
 
 
 @pytest.fixture
@@ -303,7 +289,7 @@ def prefect_home(tmp_path, monkeypatch):
 def test_a_prefect_server_restart_is_absorbed(reference, tmp_path, prefect_home):
     """The server stops mid-run and is back 20 s later: the client's retries carry the run
     through; it finishes like the reference."""
-    port = _free_port()
+    port = free_port()
     config = _config(tmp_path)
     server, api = _prefect(tmp_path, port)
     with server:
@@ -322,7 +308,7 @@ def test_a_prefect_server_that_stays_down_ends_the_run_and_a_rerun_continues(
         reference, tmp_path, prefect_home):
     """The server stops for good (the client retries once): one line saying how to continue;
     the server back, the same command continues the run."""
-    port = _free_port()
+    port = free_port()
     config = _config(tmp_path)
     server, api = _prefect(tmp_path, port)
     env = _env(tmp_path, PREFECT_API_URL=api, PREFECT_CLIENT_MAX_RETRIES="1")
@@ -348,7 +334,7 @@ def test_a_prefect_server_that_stays_down_ends_the_run_and_a_rerun_continues(
 def test_an_mlflow_server_restart_is_absorbed(reference, tmp_path):
     """The tracking server (HTTP, sqlite behind) stops mid-run and is back 10 s later: MLflow's
     client retries; the curves in MLflow equal the reference's."""
-    port = _free_port()
+    port = free_port()
     uri = f"http://127.0.0.1:{port}"
     config, env = _config(tmp_path), _env(tmp_path, uri)
     with _mlflow(tmp_path, port):
@@ -364,7 +350,7 @@ def test_an_mlflow_server_restart_is_absorbed(reference, tmp_path):
 def test_an_mlflow_server_that_stays_down_and_a_rerun_fills_in_its_writes(reference, tmp_path):
     """The tracking server stops for good (no client retries): one line naming it and how to
     continue; the server back, the rerun continues and back-fills the lost round metrics."""
-    port = _free_port()
+    port = free_port()
     uri = f"http://127.0.0.1:{port}"
     config = _config(tmp_path)
     env = _env(tmp_path, uri, MLFLOW_HTTP_REQUEST_MAX_RETRIES="0")
