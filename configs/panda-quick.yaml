@@ -8,7 +8,6 @@ data:
   demos_per_target: 5
   rate_hz: 1000.0
 model:
-  x_dim: 7
   z_dim: 2
   encoder_hidden: 512
   encoder_layers: 2

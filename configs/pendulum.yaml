@@ -21,7 +21,6 @@ data:
   pixel_noise: 0.05
   anchors: [40, 120, 200, 280]   # A1…A4 in degrees (paper)
 model:
-  x_dim: 256
   z_dim: 2
   encoder_hidden: 512
   encoder_layers: 2

@@ -6,7 +6,6 @@ torch_threads: 2
 data:
   kind: toy
 model:
-  x_dim: 2
   decoder: mlp
   decoder_hidden: 512
   decoder_layers: 2

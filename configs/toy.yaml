@@ -10,7 +10,6 @@ data:
   n_test: 2000
   n_pool: 2000
 model:
-  x_dim: 2
   z_dim: 2
   encoder_hidden: 512
   encoder_layers: 2

@@ -105,8 +105,10 @@ the schema (e.g. a Prefect deployment's parameter schema) admits any keys beside
 class ModelConfig(Strict):
     """IWAE architecture (paper appendix tables) and the RBF precision head."""
 
-    x_dim: PositiveInt = 2
-    """Observation dimension N_x (toy 2, pendulum 256, robot 7)."""
+    x_dim: PositiveInt | None = None
+    """Observation dimension N_x (toy 2, pendulum 256, robot 7). None: the experiment's own D
+    (a user's .npz: its columns), filled in when the config is validated; a value that
+    disagrees with the data is a one-line error."""
     z_dim: PositiveInt = 2
     """Latent dimension N_z (2 in every experiment of the paper)."""
     encoder_hidden: PositiveInt = 512
@@ -346,6 +348,18 @@ class ExperimentConfig(Strict):
     @classmethod
     def _experiment(cls, value: object) -> DataSection:
         return _data_section(value)
+
+    @model_validator(mode="after")
+    def _x_dim(self) -> ExperimentConfig:
+        """``model.x_dim`` None → the experiment's observation dimension (its data's D)."""
+        if self.model.x_dim is not None:
+            return self
+        from geoal.experiments import get_experiment  # the registry imports this module
+
+        dim = get_experiment(self.data.kind).observation_dim(self.data)
+        if dim is None:  # unreadable data: the experiment's check names the cause
+            return self
+        return self.model_copy(update={"model": self.model.model_copy(update={"x_dim": dim})})
 
     @model_validator(mode="before")
     @classmethod

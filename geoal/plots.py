@@ -5,6 +5,7 @@ Uses the non-interactive Agg canvas; save with ``fig.savefig(path)``.
 
 from __future__ import annotations
 
+import textwrap
 from collections.abc import Sequence
 
 import matplotlib
@@ -12,8 +13,18 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.colors import BoundaryNorm  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.ticker import MaxNLocator  # noqa: E402
+
+
+def fitted(title: str, fig: Figure, fontsize: float | None = None) -> str:
+    """``title`` broken into lines that fit ``fig``'s width (a long single line is cut off at
+    both sides: measured, the pendulum's latent map lost its first letters)."""
+    size = fontsize or plt.rcParams["axes.titlesize"]
+    size = size if isinstance(size, int | float) else 12.0  # "large" etc.: near 12 pt
+    width = max(20, int(0.8 * fig.get_figwidth() * 72 / (0.55 * size)))  # chars per line
+    return "\n".join(textwrap.wrap(title, width)) or title
 
 
 def reconstructions(
@@ -36,7 +47,7 @@ def reconstructions(
     kw = {"s": 4, "alpha": 0.5, "rasterized": True}
     ax.scatter(train[:, 0], train[:, 1], c="tab:blue", label="training", **kw)
     ax.scatter(recon[:, 0], recon[:, 1], c="tab:orange", label="reconstruction", **kw)
-    ax.set(xlabel="$x_1$", ylabel="$x_2$", title=title, aspect="equal")
+    ax.set(xlabel="$x_1$", ylabel="$x_2$", title=fitted(title, fig), aspect="equal")
     ax.legend(loc="upper right", markerscale=3, fontsize=8)
     return fig
 
@@ -94,7 +105,7 @@ def latent_mf_map(
     if any(labels) or marks:
         ax.legend(loc="upper right", fontsize=8)
     ax.set(xlabel="$z_1$", ylabel="$z_2$", xlim=(xs[0], xs[-1]), ylim=(ys[0], ys[-1]))
-    ax.set_title(title, fontsize=10)
+    ax.set_title(fitted(title, fig, 10), fontsize=10)
     return fig
 
 
@@ -120,7 +131,7 @@ def mf_profile(
         ax.plot(t2[min(i, len(t2) - 1)], mf2[i], lw=1.5, label=labels[i] if labels else None)
     if tau is not None:
         ax.axhline(tau, color="tab:red", ls="--", lw=1, label=f"τ = {tau:.3g}")
-    ax.set(xlabel="t (fraction of the curve)", ylabel="MF", title=title, yscale="log")
+    ax.set(xlabel="t (fraction of the curve)", ylabel="MF", title=fitted(title, fig), yscale="log")
     ax.legend(fontsize=8)
     return fig
 
@@ -156,7 +167,7 @@ def image_strips(
                 spine.set_color("tab:red" if flags[c] else "0.6")
                 spine.set_linewidth(2.0 if flags[c] else 0.5)
         row[0].set_ylabel(label, rotation=0, ha="right", va="center", fontsize=9)
-    fig.suptitle(title, fontsize=10)
+    fig.suptitle(fitted(title, fig, 10), fontsize=10)
     return fig
 
 
@@ -195,7 +206,7 @@ def ee_paths(
                     ax.plot(*corners[[a, b]].T, color="tab:red", lw=1)
     if targets is not None:
         ax.scatter(targets[:, 0], targets[:, 1], targets[:, 2], color="tab:green", s=40, label="targets")
-    ax.set(xlabel="x (m)", ylabel="y (m)", zlabel="z (m)", title=title)
+    ax.set(xlabel="x (m)", ylabel="y (m)", zlabel="z (m)", title=fitted(title, fig))
     ax.legend(fontsize=7, loc="upper left")
     return fig
 
@@ -211,7 +222,7 @@ def image_grid(rows: dict[str, Sequence[np.ndarray]], title: str = "Frames") -> 
             if c < len(images):
                 ax.imshow(images[c])
         row[0].set_title(label, fontsize=9, loc="left")
-    fig.suptitle(title, fontsize=10)
+    fig.suptitle(fitted(title, fig, 10), fontsize=10)
     return fig
 
 
@@ -240,7 +251,7 @@ def error_curves(
         ax.xaxis.set_major_locator(MaxNLocator(integer=True))  # rounds are whole numbers
         ax.grid(alpha=0.3)
     axes[0][0].legend(fontsize=8)
-    fig.suptitle(title)
+    fig.suptitle(fitted(title, fig))
     return fig
 
 
@@ -263,15 +274,18 @@ def acquired_points(
     n = len(picks)
     fig, axes = plt.subplots(1, n, figsize=(3.8 * n, 3.6), constrained_layout=True, squeeze=False)
     top = max((int(r.max()) for r in pick_rounds.values() if len(r)), default=0)
+    cmap = plt.get_cmap("autumn", top + 1)  # one colour per round: rounds are integers
+    norm = BoundaryNorm(np.arange(-0.5, top + 1.5), cmap.N)
     mappable = None
     for ax, (strategy, pts) in zip(axes[0], picks.items(), strict=True):
         if pool is not None:
             ax.scatter(pool[:, 0], pool[:, 1], s=2, c="0.85", rasterized=True)
         ax.scatter(train[:, 0], train[:, 1], s=2, c="tab:blue", alpha=0.3, rasterized=True)
-        mappable = ax.scatter(pts[:, 0], pts[:, 1], s=14, c=pick_rounds[strategy], cmap="autumn",
-                              vmin=0, vmax=max(top, 1), edgecolors="k", linewidths=0.3)
+        mappable = ax.scatter(pts[:, 0], pts[:, 1], s=14, c=pick_rounds[strategy], cmap=cmap,
+                              norm=norm, edgecolors="k", linewidths=0.3)
         ax.set(title=f"{strategy} ({len(pts)} points)", xlabel="$x_1$", ylabel="$x_2$", aspect="equal")
     if mappable is not None:
-        fig.colorbar(mappable, ax=axes[0].tolist(), label="round acquired", shrink=0.8)
-    fig.suptitle(title)
+        fig.colorbar(mappable, ax=axes[0].tolist(), label="round acquired", shrink=0.8,
+                     ticks=np.arange(top + 1))
+    fig.suptitle(fitted(title, fig))
     return fig

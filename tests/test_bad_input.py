@@ -79,9 +79,9 @@ CASES = {
                              "not a readable .npz file"),
     "non-finite data": (lambda t: ["--set", "data.path=" + _npz(
         t, pool=np.full((40, 2), np.nan, np.float32))], "has 40 rows with NaN or inf"),
-    "data dimension ≠ model": (lambda t: ["--set", "data.path=" + _npz(
-        t, **{k: np.zeros((n, 3), np.float32) for k, n in (("train", 50), ("test", 20), ("pool", 40))})],
-        "model.x_dim"),
+    "data dimension ≠ explicit model.x_dim": (lambda t: ["--set", "data.path=" + _npz(
+        t, **{k: np.zeros((n, 3), np.float32) for k, n in (("train", 50), ("test", 20), ("pool", 40))}),
+        "--set", "model.x_dim=2"], "but model.x_dim = 2; set --set model.x_dim=3"),
 }
 
 

@@ -6,6 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from geoal.config import ConfigError, config_from_dict, load_config
@@ -82,6 +83,18 @@ def test_data_path_override_switches_to_a_users_npz(tmp_path):
     cfg = load_config("configs/toy.yaml", ["data.path=mine.npz", "acquisition.k=5"])
     assert cfg.data.kind == "npz" and cfg.data.path == "mine.npz" and cfg.acquisition.k == 5
     assert cfg.acquisition.strategies == ("mf", "max_entropy", "random", "max_loss", "mf_diverse")
+
+
+def test_model_x_dim_defaults_to_the_datas_columns(tmp_path):
+    """model.x_dim is the experiment's D: a user's file's columns, the pendulum's pixels; an
+    explicit value is kept (a disagreeing one is the data loader's one-line error)."""
+    path = tmp_path / "d.npz"
+    np.savez(path, train=np.zeros((9, 64)), test=np.zeros((3, 64)), pool=np.zeros((4, 64)))
+    assert load_config("configs/toy-quick.yaml", [f"data.path={path}"]).model.x_dim == 64
+    assert load_config("configs/toy-quick.yaml", [f"data.path={path}", "model.x_dim=3"]).model.x_dim == 3
+    assert load_config("configs/pendulum-quick.yaml").model.x_dim == 256
+    assert load_config("configs/panda-quick.yaml").model.x_dim == 7
+    assert load_config("configs/toy-quick.yaml").model.x_dim == 2
 
 
 def test_cli_bad_config_one_line_no_traceback_nothing_written(tmp_path):

@@ -29,6 +29,17 @@ class Dataset:
         return int(self.train.shape[1])
 
 
+def npz_columns(path: str | Path, name: str) -> int | None:
+    """The columns D of the (N, D) array ``name`` in an .npz, or None if the file or array cannot
+    be read as one (`load_npz` then says why)."""
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            shape = npz[name].shape
+    except Exception:  # noqa: BLE001 — any unreadable file: the loader reports it
+        return None
+    return int(shape[1]) if len(shape) == 2 else None
+
+
 def load_npz(path: str | Path, x_dim: int | None = None) -> Dataset:
     """A user's own data: an .npz holding float arrays ``train``, ``test``, ``pool`` of shape (N, D).
 

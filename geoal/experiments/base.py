@@ -72,6 +72,12 @@ class Experiment(ABC):
     def __init__(self, cfg: ExperimentConfig):
         self.cfg = cfg
 
+    @classmethod
+    def observation_dim(cls, data: DataSection) -> int | None:
+        """D of the experiment's observations given its data section (the default of
+        ``model.x_dim``); None when it cannot be told without the data (then `check` fails)."""
+        return getattr(cls, "x_dim", None)
+
     @abstractmethod
     def check(self) -> None:
         """Everything the experiment can reject before a run exists (`ConfigError`,

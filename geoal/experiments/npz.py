@@ -6,7 +6,7 @@ from __future__ import annotations
 from typing import Literal
 
 from geoal.config import DataSection
-from geoal.data import Dataset, load_npz
+from geoal.data import Dataset, load_npz, npz_columns
 from geoal.experiments.base import PoolExperiment, register
 
 
@@ -23,6 +23,11 @@ class Npz(PoolExperiment):
         """Selects a user-supplied .npz file."""
         path: str
         """Path to the .npz file (relative paths are taken from the working directory)."""
+
+    @classmethod
+    def observation_dim(cls, data: Data) -> int | None:
+        """The columns of the file's ``train`` array (None if it cannot be read)."""
+        return npz_columns(data.path, "train")
 
     def dataset(self) -> Dataset:
         return load_npz(self.cfg.data.path, x_dim=self.cfg.model.x_dim)

@@ -132,7 +132,7 @@ class Pendulum(StreamExperiment):
                 curve_labels=[f"{t.name} ({t.max_mf_over_tau:.2g}τ)" for t in trajs],
                 latent_colors=angles, latent_cmap="hsv", latent_label="true angle (°)",
                 point_labels=anchor_points(record),
-                title=f"log MF and geodesics, round {record.round}"),
+                title=f"{cfg.name}: log MF and geodesics, {tag}"),
             "strips.png": plots.image_strips(
                 {t.name: t.frames for t in trajs}, {t.name: t.frame_mf > t.tau for t in trajs},
                 title=f"{cfg.name}: decoded geodesics, frames with MF > τ outlined ({tag})"),

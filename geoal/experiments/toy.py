@@ -16,6 +16,7 @@ class Toy(PoolExperiment):
     """The toy comparison of MF against max-entropy and random acquisition."""
 
     kind = "toy"
+    x_dim = 2
 
     class Data(DataSection):
         """The illustrative experiment's 2-D data set (`geoal.data.toy.make_toy`)."""

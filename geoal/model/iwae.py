@@ -32,6 +32,9 @@ class IWAE(nn.Module):
 
     def __init__(self, cfg: ModelConfig):
         super().__init__()
+        if cfg.x_dim is None:
+            raise ValueError("ModelConfig.x_dim is None: give it, or build the model from an "
+                             "ExperimentConfig, which fills it in from the experiment's data")
         self.cfg = cfg
         self.encoder = Encoder(cfg.x_dim, cfg.z_dim, cfg.encoder_hidden, cfg.encoder_layers)
         self.decoder_mean = DecoderMean(
@@ -70,6 +73,11 @@ class IWAE(nn.Module):
     def decode(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """p(x|z): (B, d) → mean (B, D), std (B, D)."""
         return self.decoder_mean(z), self.decoder_std(z)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """The reconstruction of x: decoder mean at the encoder mean, (B, D) → (B, D) (what a
+        logged MLflow model predicts; `reconstruction_error` scores it)."""
+        return self.decoder_mean(self.encode(x)[0])
 
     def embedding(self, z: torch.Tensor) -> torch.Tensor:
         """z ↦ [μ(z), σ(z)]: (B, d) → (B, 2D).
