@@ -5,6 +5,7 @@ runner, and the flows' typed results."""
 from __future__ import annotations
 
 import contextlib
+import json
 import logging
 import os
 from collections.abc import Iterator, Mapping, Sequence
@@ -16,11 +17,11 @@ import pandas as pd
 import torch
 from prefect.task_runners import TaskRunner, ThreadPoolTaskRunner
 
-from geoal import runs, settings, stop
+from geoal import report, runs, settings, stop
 from geoal.config import ExperimentConfig
 from geoal.errors import GeoalError, RunError
 from geoal.store import contained, save_figures
-from geoal.tracking import Tracker, check_store
+from geoal.tracking import Tracker, check_store, run_url
 
 log = logging.getLogger("geoal.flows")
 
@@ -49,6 +50,15 @@ def setup(cfg: ExperimentConfig) -> ExperimentConfig:
     return cfg
 
 
+def flow_run_name() -> str:
+    """A flow run's name in Prefect: the config's name and digest (``toy-quick-b4a6f0f22d94``)."""
+    from prefect.runtime import flow_run
+
+    cfg = flow_run.parameters["config"]
+    cfg = cfg if isinstance(cfg, ExperimentConfig) else ExperimentConfig.model_validate(cfg)
+    return f"{cfg.name}-{cfg.digest()}"
+
+
 @dataclass(frozen=True)
 class RunResult:
     """What a flow returns: where its run lives, and its summary table."""
@@ -67,6 +77,12 @@ class RunResult:
     """Which table the command line prints."""
     columns: tuple[str, ...] = ()
     """Its columns, in order (those present)."""
+    headline: str = ""
+    """The run's result in one line (also the parent run's description and Prefect artifact)."""
+    registered: str = ""
+    """``NAME vN @alias`` when the run registered a model (``--register NAME``)."""
+    skipped: bool = False
+    """True when a scheduled run found its results already there and did nothing (`repeat_of`)."""
 
     def table(self, name: str | None = None) -> pd.DataFrame:
         """A table as a frame (default: the summary table, its columns)."""
@@ -105,9 +121,12 @@ def open_run(cfg: ExperimentConfig, flow_name: str, uri: str | None, outputs: st
             config = cfg.model_dump(mode="json")
             parent = tracker.start_parent(f"{cfg.name}-{cfg.digest()}", config,
                                           tags={"config_digest": cfg.digest(), "run_key": key,
+                                                "compare_digest": cfg.compare_digest(),
+                                                "seeds": " ".join(map(str, cfg.acquisition.seeds)),
                                                 "flow": flow_name, "experiment": cfg.data.kind})
             ids = {name: tracker.start_child(parent, name, tags)
                    for name, tags in (children or {}).items()}
+            _tag_flow_run(tracker, parent)
             return tracker, runs.create(root, key, tracker.uri, parent, ids)
     ids = [run.parent_run_id, *run.children.values()]
     lost = [i for i in ids if not tracker.exists(i)]
@@ -124,7 +143,47 @@ def open_run(cfg: ExperimentConfig, flow_name: str, uri: str | None, outputs: st
     for run_id in ids:
         tracker.reopen(run_id)
     log.info("continuing the unfinished parent run %s in %s", run.parent_run_id, run.path)
+    _tag_flow_run(tracker, run.parent_run_id)
     return tracker, run
+
+
+def _tag_flow_run(tracker: Tracker, parent_id: str) -> None:
+    """The Prefect flow run (and its API) working on the parent run, as tags: `geoal
+    demonstrate RUN_ID` finds the flow waiting for a person there."""
+    from prefect.runtime import flow_run
+
+    if flow_run.id:
+        tracker.set_tags(parent_id, {"prefect.flow_run_id": flow_run.id,
+                                     "prefect.api_url": os.environ.get("PREFECT_API_URL", "")})
+
+
+def repeat_of(cfg: ExperimentConfig, uri: str | None, outputs: str | None) -> RunResult | None:
+    """The finished run a new run of ``cfg`` would repeat bit for bit (same config, data and
+    code: `geoal.runs.repeated`), as the result to return instead of running; None if there is
+    none. A scheduled run (`geoal serve`) asks, and skips with one log line."""
+    tracker_uri = uri or settings.mlflow_tracking_uri()
+    root = contained(outputs or settings.OUTPUTS_DIR, cfg.name)
+    folder = runs.repeated(root, runs.run_key(cfg), tracker_uri)
+    if folder is None:
+        return None
+    rec = runs.RunFolder(folder, json.loads((folder / runs.RUN_FILE).read_text()), resumed=False)
+    log.info("skipped: run %s (%s) already holds this config's results (same config, data and "
+             "code); a schedule adds evidence with --seeds-per-run N", rec.parent_run_id, folder)
+    return RunResult(rec.parent_run_id, "", str(folder), False, skipped=True)
+
+
+def next_seeds(cfg: ExperimentConfig, uri: str | None, n: int) -> ExperimentConfig:
+    """``cfg`` with the next ``n`` seeds no finished run of its config (`compare_digest`) has
+    run, counting up from its first seed: each scheduled run adds new lanes for `geoal compare`
+    (``geoal serve --seeds-per-run N``)."""
+    used = Tracker(cfg.name, uri).seeds_used(cfg.compare_digest())
+    seeds, s = [], cfg.acquisition.seeds[0]
+    while len(seeds) < n:
+        if s not in used:
+            seeds.append(s)
+        s += 1
+    log.info("seeds %s (seeds run before under this config: %d)", seeds, len(used))
+    return cfg.model_copy(update={"acquisition": cfg.acquisition.model_copy(update={"seeds": tuple(seeds)})})
 
 
 def end_status(exc: BaseException | None) -> str:
@@ -182,6 +241,36 @@ def publish(tracker: Tracker, run_id: str, figures: Mapping[str, object], folder
     logged to the MLflow run under ``artifact_path``."""
     for path in save_figures(folder, figures):
         tracker.log_file(run_id, path, artifact_path)
+
+
+def summarize(tracker: Tracker, run: runs.RunFolder, cfg: ExperimentConfig, headline: str,
+              table: pd.DataFrame) -> None:
+    """The run's result where its users look: the MLflow parent run's description (markdown:
+    headline and table) and, in Prefect, a markdown artifact of the same and a link artifact
+    to the MLflow parent run. Called in the flow (Prefect artifacts belong to a flow run)."""
+    from prefect.artifacts import create_link_artifact, create_markdown_artifact
+
+    url = run_url(tracker.uri, tracker.experiment_id, run.parent_run_id)
+    text = (f"**{cfg.name}**: {headline}\n\n{report.markdown(table)}\n\n"
+            f"config digest `{cfg.digest()}` · files `{run.path}`")
+    tracker.set_description(run.parent_run_id, text)
+    key = artifact_key(cfg.name)
+    create_markdown_artifact(markdown=f"{text}\n\n[MLflow parent run]({url})", key=key,
+                             description=headline)
+    create_link_artifact(link=url, link_text=f"MLflow parent run {run.parent_run_id}",
+                         key=f"{key}-mlflow", description=f"{cfg.name} in the MLflow UI")
+
+
+def artifact_key(name: str) -> str:
+    """A Prefect artifact key from a config name (lowercase letters, digits and dashes)."""
+    return "".join(c if c.isalnum() else "-" for c in name.lower()).strip("-") or "geoal"
+
+
+def register(tracker: Tracker, model_uri: str, name: str, alias: str = "best") -> str:
+    """Register a logged model under ``name`` with ``alias``; ``NAME vN @alias``."""
+    version = tracker.register(model_uri, name, alias)
+    log.info("registered %s as %s version %s, alias @%s", model_uri, name, version, alias)
+    return f"{name} v{version} @{alias}"
 
 
 # ----------------------------------------------------------------------------- task runners

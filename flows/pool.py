@@ -1,6 +1,7 @@
 """The pool-based active-learning flow (paper Section toy_experiment): strategies × seeds.
 
-    data → per seed: round 0 (train → calibrate α → τ → test error), shared by its strategies
+    data (generated once, kept as data.npz, logged as the runs' datasets)
+         → per seed: round 0 (train → calibrate α → τ → test error), shared by its strategies
          → per lane (strategy × seed): acquire → retrain → … for rounds 1..R (`geoal.pool`)
          → comparison: tables, figures and metrics on the MLflow parent run.
 
@@ -23,11 +24,14 @@ from prefect.cache_policies import NO_CACHE
 from prefect.futures import as_completed
 from prefect.task_runners import ThreadPoolTaskRunner
 
-from flows.common import RunResult, backfill, end_status, lane_runner, open_run, publish, running, setup
+from flows.common import (RunResult, backfill, end_status, flow_run_name, lane_runner, next_seeds,
+                          open_run, publish, register, repeat_of, running, setup, summarize)
 from geoal import report
 from geoal.acquisition import get_strategy
 from geoal.config import ExperimentConfig
+from geoal.data import Dataset
 from geoal.experiments import experiment
+from geoal.model import load_model
 from geoal.pool import Lane, fit_round, lanes, run_lane, training_set
 from geoal.runs import OtherVersion
 from geoal.store import RunStore, contained, write_csv, write_text
@@ -35,35 +39,70 @@ from geoal.tracking import Tracker
 
 log = logging.getLogger("geoal.flows.pool")
 
+FINAL_MODEL = "final_model"
+"""The name of a lane's final model in MLflow (``models:/…`` via the lane run's logged models)."""
 COLUMNS = ("strategy", "seeds", "final_mean", "final_std", "auc_mean", "auc_std",
            "auc_ratio_random", "wins_random")
 """The comparison's columns the command line prints."""
 
 
+DATA = "data"
+"""The run's data set: ``<run folder>/data.npz`` (`geoal.data.Dataset.arrays`)."""
+CONTEXTS = {"train": "training", "test": "test", "pool": "pool"}
+"""The datasets logged on the runs, with their MLflow context."""
+
+
+def run_data(folder: str | Path) -> Dataset:
+    """The data set the run's data task wrote."""
+    return Dataset.from_arrays(RunStore(folder).arrays(DATA))
+
+
+@task(cache_policy=NO_CACHE, task_run_name="data")
+def data_task(config: ExperimentConfig, folder: str, uri: str, run_ids: list[str]) -> str:
+    """Generate (or load) the experiment's data once, keep it in the run's folder (an earlier,
+    interrupted flow run's copy is kept) and log train, test and pool as the datasets of the
+    parent run and every lane."""
+    cfg, store = setup(config), RunStore(folder)
+    if store.arrays(DATA) is None:
+        store.save_arrays(DATA, experiment(cfg).dataset().arrays())
+    dataset = run_data(folder)
+    tracker = Tracker(cfg.name, uri)
+    source = (Path(folder) / f"{DATA}.npz").absolute().as_uri()
+    for run_id in run_ids:
+        tracker.log_datasets(run_id, {k: getattr(dataset, k) for k in CONTEXTS}, source, CONTEXTS)
+    log.info("data: %d train, %d test, %d pool points of D = %d → %s", len(dataset.train),
+             len(dataset.test), len(dataset.pool), dataset.dim, source)
+    return folder
+
+
 @task(cache_policy=NO_CACHE, task_run_name="round0-seed{seed}")
-def round_zero(config: ExperimentConfig, seed: int, folder: str) -> str:
+def round_zero(config: ExperimentConfig, seed: int, folder: str, data: str, uri: str,
+               run_id: str) -> str:
     """Train, calibrate and evaluate a seed's round-0 model for its lanes (kept from an earlier,
-    interrupted flow run if it finished there)."""
+    interrupted flow run if it finished there); the model is logged on the parent run."""
     cfg = setup(config)
-    store = RunStore(folder)
+    store, dataset = RunStore(folder), run_data(data)
     if store.has_fit(0):
         log.info("seed %d round 0: done in an earlier flow run", seed)
-        return folder
-    fit = fit_round(cfg, experiment(cfg).dataset(), [], seed)
-    store.save_fit(0, fit)
-    log.info("seed %d round 0: test error %.4g, α %.3g, τ %.3g (%.0f s)", seed,
-             fit.metrics["test_recon_error"], fit.metrics["alpha"], fit.tau,
-             fit.metrics["train_seconds"])
+    else:
+        fit = fit_round(cfg, dataset, [], seed)
+        store.save_fit(0, fit)
+        log.info("seed %d round 0: test error %.4g, α %.3g, τ %.3g (%.0f s)", seed,
+                 fit.metrics["test_recon_error"], fit.metrics["alpha"], fit.tau,
+                 fit.metrics["train_seconds"])
+    model, _ = load_model(Path(folder) / "round-0" / "model.pt")
+    Tracker(cfg.name, uri).log_model(run_id, model, f"round0-seed{seed}", dataset.test[:5])
     return folder
 
 
 @task(cache_policy=NO_CACHE, task_run_name="{lane.name}")
-def lane_task(config: ExperimentConfig, lane: Lane, round0: str, folder: str, uri: str,
-              run_id: str) -> str:
+def lane_task(config: ExperimentConfig, lane: Lane, round0: str, folder: str, data: str,
+              uri: str, run_id: str) -> str:
     """Rounds 0..R of one lane, each round logged to the lane's child run as it finishes;
-    rounds an interrupted flow run finished are kept (and logged if their write was lost)."""
+    rounds an interrupted flow run finished are kept (and logged if their write was lost). The
+    final model is logged on the lane's run (``final_model``)."""
     cfg = setup(config)
-    dataset = experiment(cfg).dataset()
+    dataset = run_data(data)
     tracker = Tracker(cfg.name, uri)
     logged = tracker.steps(run_id, "n_train")
     strategy = get_strategy(cfg.acquisition.spec(lane.strategy))
@@ -79,6 +118,8 @@ def lane_task(config: ExperimentConfig, lane: Lane, round0: str, folder: str, ur
         tracker.log_curves(run_id, rounds, report.ERROR)  # for `geoal compare`, one query
         for name in ("acquired.csv", "rounds.csv"):
             tracker.log_file(run_id, Path(folder) / name)
+        final, _ = load_model(Path(folder) / f"round-{cfg.acquisition.rounds}" / "model.pt")
+        tracker.log_model(run_id, final, FINAL_MODEL, dataset.test[:5], step=cfg.acquisition.rounds)
     except BaseException as exc:
         tracker.end(run_id, end_status(exc))
         raise
@@ -88,7 +129,7 @@ def lane_task(config: ExperimentConfig, lane: Lane, round0: str, folder: str, ur
 
 @task(cache_policy=NO_CACHE, task_run_name="comparison")
 def comparison(config: ExperimentConfig, folder: str, uri: str, parent: str,
-               lane_folders: list[str]) -> list[dict]:
+               lane_folders: list[str], data: str) -> list[dict]:
     """Tables, figures and metrics of the comparison on the parent run; the comparison's
     records. A task, not flow code: torch work in the flow's main thread would slow every later
     task thread's training 3–4× (two OpenMP teams on the same cores; measured)."""
@@ -106,16 +147,19 @@ def comparison(config: ExperimentConfig, folder: str, uri: str, parent: str,
             tracker.log_file(parent, write_csv(out / name, frame))
     tracker.log_metrics(parent, report.comparison_metrics(table))
     exp = experiment(cfg)
-    dataset = exp.dataset()
+    dataset = run_data(data)
     zero = RunStore(out / f"seed-{cfg.acquisition.seeds[0]}").load_fit(0, training_set(dataset, []))
     publish(tracker, parent, exp.figures(dataset, rounds, acquired, zero), out)
     return table.to_dict(orient="records")
 
 
-@flow(name="pool-active-learning", task_runner=ThreadPoolTaskRunner(max_workers=1))
+@flow(name="pool-active-learning", flow_run_name=flow_run_name,
+      task_runner=ThreadPoolTaskRunner(max_workers=1))
 def pool_active_learning(config: ExperimentConfig, uri: str | None = None,
                          outputs: str | None = None, fresh: bool = False,
-                         other_version: OtherVersion = "refuse") -> RunResult:
+                         other_version: OtherVersion = "refuse",
+                         register_as: str | None = None, seeds_per_run: int | None = None,
+                         skip_repeats: bool = False) -> RunResult:
     """Compare acquisition strategies on a pool experiment's pool (the ``acquisition`` section).
 
     Rerunning after a crash continues the unfinished run of the same config
@@ -128,9 +172,19 @@ def pool_active_learning(config: ExperimentConfig, uri: str | None = None,
         fresh: start a new run even if an unfinished run of this config exists.
         other_version: an unfinished run made by other code is refused (one line), continued
             ("continue": ``--resume-other-version``) or left for a new run ("new": schedules).
+        register_as: register the final model of the lane with the lowest final test error
+            in the MLflow model registry under this name, alias ``best`` (``--register``).
+        seeds_per_run: run the next N seeds no finished run of this config has run
+            (`flows.common.next_seeds`; ``geoal serve --seeds-per-run``) instead of the config's.
+        skip_repeats: return the finished run this one would repeat bit for bit, doing nothing
+            (`flows.common.repeat_of`; scheduled runs).
     """
     cfg = setup(config)
     experiment(cfg).check()  # bad data, strategies or budget fail here, before any run exists
+    if seeds_per_run:
+        cfg = next_seeds(cfg, uri, seeds_per_run)
+    if skip_repeats and not fresh and (done := repeat_of(cfg, uri, outputs)) is not None:
+        return done
     acq, keys = cfg.acquisition, lanes(cfg)
     tracker, run = open_run(cfg, "pool", uri, outputs, fresh, other_version, children={
         lane.name: {"strategy": lane.strategy, "seed": lane.seed} for lane in keys})
@@ -139,18 +193,37 @@ def pool_active_learning(config: ExperimentConfig, uri: str | None = None,
              len(acq.strategies), len(acq.seeds), acq.rounds, out)
     with running(tracker, run):
         with lane_runner(cfg) as (runner, task_cfg):
+            data = runner.submit(data_task, {"config": task_cfg, "folder": str(out), "uri": tracker.uri,
+                                             "run_ids": [run.parent_run_id, *run.children.values()]})
             zero = {seed: runner.submit(round_zero, {
-                "config": task_cfg, "seed": seed, "folder": str(contained(out, f"seed-{seed}"))})
+                "config": task_cfg, "seed": seed, "folder": str(contained(out, f"seed-{seed}")),
+                "data": data, "uri": tracker.uri, "run_id": run.parent_run_id})
                 for seed in acq.seeds}
             futures = [runner.submit(lane_task, {
                 "config": task_cfg, "lane": lane, "round0": zero[lane.seed],
-                "folder": str(contained(out, lane.name)),
+                "folder": str(contained(out, lane.name)), "data": data,
                 "uri": tracker.uri, "run_id": run.children[lane.name]}) for lane in keys]
             lane_of = {id(f): lane for f, lane in zip(futures, keys, strict=True)}
             for done, f in enumerate(as_completed(futures), 1):  # progress over the lanes
                 f.result()
                 log.info("lane %s done: %d/%d lanes", lane_of[id(f)].name, done, len(futures))
         records = comparison.submit(cfg, str(out), tracker.uri, run.parent_run_id,
-                                    [str(out / lane.name) for lane in keys]).result()
+                                    [str(out / lane.name) for lane in keys], str(out)).result()
+        table = pd.DataFrame(records)
+        headline = report.headline(table)
+        summarize(tracker, run, cfg, headline, table[[c for c in COLUMNS if c in table]])
+        registered = ""
+        if register_as:
+            best = best_lane(pd.concat([RunStore(out / lane.name).table("rounds") for lane in keys]))
+            registered = register(tracker, tracker.logged_model(run.children[best], FINAL_MODEL),
+                                  register_as)
+    log.info("%s: %s", cfg.name, headline)
     return RunResult(run.parent_run_id, tracker.experiment_id, str(out), run.resumed,
-                     {"comparison": records}, "comparison", COLUMNS)
+                     {"comparison": records}, "comparison", COLUMNS, headline, registered)
+
+
+def best_lane(rounds: pd.DataFrame) -> str:
+    """The lane (``<strategy>-seed<s>``) with the lowest final test error; ties: first listed."""
+    last = rounds[rounds["round"] == rounds["round"].max()].reset_index(drop=True)
+    row = last.loc[last[report.ERROR].idxmin()]
+    return Lane(row["strategy"], int(row["seed"])).name

@@ -14,15 +14,22 @@ n_demonstrations, n_exceeding, the experiment's extras); each round's figures un
 # these annotations, and a deployment loads this file by path, where string annotations do not
 # resolve (measured: "ExperimentConfig is not fully defined", every scheduled run failed).
 
+import functools
 import logging
+from pathlib import Path
 
+import pandas as pd
 from prefect import flow, task
 from prefect.cache_policies import NO_CACHE
 from prefect.task_runners import ThreadPoolTaskRunner
 
-from flows.common import RunResult, backfill, open_run, publish, running, setup
+from flows import human
+from flows.common import (RunResult, backfill, flow_run_name, open_run, publish, register,
+                          repeat_of, running, setup, summarize)
+from geoal import report
 from geoal.config import ExperimentConfig
 from geoal.experiments import experiment
+from geoal.oracle import HumanOracle, Oracle
 from geoal.runs import OtherVersion
 from geoal.store import RunStore
 from geoal.stream import StreamRound, run_stream
@@ -33,14 +40,48 @@ log = logging.getLogger("geoal.flows.stream")
 COLUMNS = ("round", "pair", "max_mf_over_tau", "exceeds")
 """The trajectories' columns the command line prints first (the oracle's figures follow)."""
 _INTERNAL = ("max_mf", "length", "mf_spacing", "geodesic_seconds")
+DATA = "data"
+"""The run's initial data and anchors: ``<run folder>/data.npz`` (``initial``, ``anchors``)."""
+
+
+def model_name(r: int) -> str:
+    """The MLflow model of round r's fit on the parent run."""
+    return f"round-{r}"
+
+
+@task(cache_policy=NO_CACHE, task_run_name="data")
+def data_task(config: ExperimentConfig, folder: str, uri: str, run_id: str) -> str:
+    """The experiment's initial data and anchor observations, made once and kept in the run's
+    folder (an interrupted flow run's copy is kept), logged as the parent run's datasets."""
+    cfg, store = setup(config), RunStore(folder)
+    if store.arrays(DATA) is None:
+        exp = experiment(cfg)
+        store.save_arrays(DATA, {"initial": exp.initial_data(),
+                                 "anchors": exp.oracle.anchor_observations()})
+    arrays = store.arrays(DATA)
+    source = (Path(folder) / f"{DATA}.npz").absolute().as_uri()
+    Tracker(cfg.name, uri).log_datasets(run_id, arrays, source,
+                                        {"initial": "training", "anchors": "anchors"})
+    log.info("data: %d initial frames of D = %d, %d anchors → %s", *arrays["initial"].shape,
+             len(arrays["anchors"]), source)
+    return folder
+
+
+def oracle_of(cfg: ExperimentConfig, world: Oracle) -> Oracle:
+    """The run's demonstrator: the experiment's simulator, or a person (`flows.human`)."""
+    if cfg.stream.oracle == "human":
+        ask = functools.partial(human.ask, timeout_hours=cfg.stream.human_timeout_hours)
+        return HumanOracle(world, ask, cfg.model.x_dim)
+    return world
 
 
 @task(cache_policy=NO_CACHE, task_run_name="stream-seed{config.seed}")
-def stream_task(config: ExperimentConfig, folder: str, uri: str, run_id: str) -> str:
-    """The stream loop, each round logged to the parent run as it finishes; then the run's
-    figures and files."""
+def stream_task(config: ExperimentConfig, folder: str, uri: str, run_id: str, data: str) -> str:
+    """The stream loop, each round logged to the parent run as it finishes (metrics, figures,
+    its model); then the run's figures, files and demonstrations."""
     cfg = setup(config)
     exp, store, tracker = experiment(cfg), RunStore(folder), Tracker(config.name, uri)
+    x0 = RunStore(data).arrays(DATA)["initial"]
     logged = tracker.steps(run_id, "n_demonstrations")
 
     def on_round(record: StreamRound) -> None:
@@ -48,21 +89,29 @@ def stream_task(config: ExperimentConfig, folder: str, uri: str, run_id: str) ->
         logged.add(record.round)
         publish(tracker, run_id, exp.round_figures(record), store.round_dir(record.round),
                 f"round-{record.round}")
+        tracker.log_model(run_id, record.fit.model, model_name(record.round), x0[:5],
+                          step=record.round)
 
-    run_stream(cfg, exp.initial_data(), exp.oracle, store, cfg.seed, on_round, exp.round_metrics)
+    run_stream(cfg, x0, oracle_of(cfg, exp.oracle), store, cfg.seed, on_round, exp.round_metrics)
     rounds = store.table("rounds")
     backfill(tracker, run_id, rounds, logged)
     for name in ("rounds.csv", "trajectories.csv", "demos.npz"):
         if (store.folder / name).exists():
             tracker.log_file(run_id, store.folder / name)
+    if (demos := store.arrays("demos")) is not None:
+        tracker.log_datasets(run_id, {"demonstrations": demos["observations"]},
+                             (store.folder / "demos.npz").absolute().as_uri(),
+                             {"demonstrations": "training"})
     publish(tracker, run_id, exp.final_figures(store, int(rounds["round"].max())), store.folder)
     return folder
 
 
-@flow(name="stream-active-learning", task_runner=ThreadPoolTaskRunner(max_workers=1))
+@flow(name="stream-active-learning", flow_run_name=flow_run_name,
+      task_runner=ThreadPoolTaskRunner(max_workers=1))
 def stream_active_learning(config: ExperimentConfig, uri: str | None = None,
                            outputs: str | None = None, fresh: bool = False,
-                           other_version: OtherVersion = "refuse") -> RunResult:
+                           other_version: OtherVersion = "refuse",
+                           register_as: str | None = None, skip_repeats: bool = False) -> RunResult:
     """Stream-based active learning on a stream experiment.
 
     Args:
@@ -73,18 +122,42 @@ def stream_active_learning(config: ExperimentConfig, uri: str | None = None,
             is continued).
         other_version: an unfinished run made by other code is refused (one line), continued
             ("continue": ``--resume-other-version``) or left for a new run ("new": schedules).
+        register_as: register the last round's model in the MLflow model registry under this
+            name, alias ``best`` (``--register``).
+        skip_repeats: return the finished run this one would repeat bit for bit, doing nothing
+            (`flows.common.repeat_of`; scheduled runs).
     """
     cfg = setup(config)
     experiment(cfg).check()
+    if skip_repeats and not fresh and (done := repeat_of(cfg, uri, outputs)) is not None:
+        return done
     tracker, run = open_run(cfg, "stream", uri, outputs, fresh, other_version)
     log.info("parent run %s: up to %d retrainings → %s", run.parent_run_id, cfg.stream.rounds,
              run.path)
     with running(tracker, run):
+        data = data_task.submit(cfg, str(run.path), tracker.uri, run.parent_run_id)
         folder = RunStore(stream_task.submit(cfg, str(run.path), tracker.uri,
-                                             run.parent_run_id).result())
-        tables = {name: folder.table(name).to_dict(orient="records")
-                  for name in ("rounds", "trajectories")}
+                                             run.parent_run_id, data).result())
+        rounds, trajectories = folder.table("rounds"), folder.table("trajectories")
+        headline = report.stream_headline(rounds, cfg.stream.rounds)
+        summarize(tracker, run, cfg, headline, _round_table(rounds, trajectories))
+        registered = ""
+        if register_as:
+            last = int(rounds["round"].max())
+            registered = register(tracker, tracker.logged_model(run.parent_run_id, model_name(last)),
+                                  register_as)
+    tables = {"rounds": rounds.to_dict(orient="records"),
+              "trajectories": trajectories.to_dict(orient="records")}
     extra = [c for c in (tables["trajectories"][0] if tables["trajectories"] else {})
              if c not in (*COLUMNS, *_INTERNAL)]
+    log.info("%s: %s", cfg.name, headline)
     return RunResult(run.parent_run_id, tracker.experiment_id, str(run.path), run.resumed,
-                     tables, "trajectories", (*COLUMNS, *extra))
+                     tables, "trajectories", (*COLUMNS, *extra), headline, registered)
+
+
+def _round_table(rounds: pd.DataFrame, trajectories: pd.DataFrame) -> pd.DataFrame:
+    """Per round: τ, each pair's max MF / τ, the demonstrations so far and what it requested."""
+    wide = trajectories.pivot(index="round", columns="pair", values="max_mf_over_tau")
+    wide.columns = [f"{p} MF/τ" for p in wide.columns]
+    cols = ["round", "tau", "n_demonstrations", "requested"]
+    return rounds[[c for c in cols if c in rounds]].merge(wide.reset_index(), on="round")

@@ -1,13 +1,17 @@
 """The ``geoal`` command.
 
     geoal run CONFIG [--set a.b=value ...] [--runner dask] [--fresh | --resume-other-version]
+                     [--register NAME]
                                                           run the config's experiment through
                                                           its loop's flow (a rerun after a
                                                           crash continues it)
     geoal demo CONFIG [--set a.b=value ...] [--out DIR]   train one toy model, write its figures
     geoal server [--port 4200]                            a Prefect server (schedules need one)
-    geoal serve CONFIG (--cron EXPR | --interval S)       rerun a config on a schedule
-    geoal compare [EXPERIMENT]                            strategies over all finished runs (MLflow)
+    geoal serve CONFIG (--cron EXPR | --interval S) [--seeds-per-run N]
+                                                          rerun a config on a schedule
+    geoal compare [EXPERIMENT] [--all]                    strategies over all finished runs (MLflow),
+                                                          a table per distinct config
+    geoal demonstrate RUN_ID --pair A2A3 --file F.npz     answer a stream run waiting for a person
     geoal ui [--port N]                                   MLflow UI on the project's store
 
 Bad input (config, data, model file) gives one line on stderr naming the cause and the fix, exit
@@ -129,13 +133,20 @@ def _run(args: argparse.Namespace) -> int:
                      "to use a server)")
             stack.enter_context(prefect_api.temporary_api())
         result = _prefect_call(_flow(cfg), cfg, fresh=args.fresh,
-                               other_version=other_version)
+                               other_version=other_version, register_as=args.register)
+    from geoal.tracking import experiment_url
+
+    uri = settings.mlflow_tracking_uri()
     print()
     print(report.markdown(result.table()))
-    print(f"\nparent run {result.parent_run_id} (experiment '{cfg.name}', "
-          f"store {settings.mlflow_tracking_uri()})")
+    print(f"\n{result.headline}")
+    print(f"parent run {result.parent_run_id} (experiment '{cfg.name}', store {uri})")
+    if result.registered:
+        print(f"registered: {result.registered} (mlflow.pytorch.load_model('models:/"
+              f"{args.register}@best'))")
     print(f"files: {result.out}")
-    print("open the comparison: make ui   (or: geoal ui), then http://127.0.0.1:5000")
+    local = "" if uri.startswith(("http://", "https://")) else "start the UI (geoal ui), then "
+    print(f"open the comparison: {local}{experiment_url(uri, result.experiment_id)}")
     return 0
 
 
@@ -169,16 +180,22 @@ def _serve(args: argparse.Namespace) -> int:
             Cron(args.cron)
         except ValueError as err:
             raise ConfigError(f"serve: --cron '{args.cron}' is not a cron expression ({err})") from None
+    if args.seeds_per_run is not None and (args.seeds_per_run < 1 or experiment(cfg).loop != "pool"):
+        raise ConfigError("serve: --seeds-per-run N needs N ≥ 1 and a pool experiment (its lanes "
+                          f"are seeds); got {args.seeds_per_run} for a {experiment(cfg).loop} experiment")
     name = args.name or cfg.name
     print(f"serving deployment '{_flow(cfg).name}/{name}' on {api}: "
           f"{'cron ' + args.cron if args.cron else f'every {args.interval:g} s'} (Ctrl-C to stop); "
           f"runs are logged to {settings.mlflow_tracking_uri()}", flush=True)
     # A scheduled run continues an unfinished run of the same code; one that other code made
     # (the code was upgraded since) is left as it is and a new run starts: a schedule must not
-    # stall on it (each run would refuse with the other-version message).
-    _flow(cfg).serve(name=name, parameters={"config": cfg.model_dump(mode="json"),
-                                            "other_version": "new"},
-                     cron=args.cron, interval=args.interval, print_starting_message=False)
+    # stall on it (each run would refuse with the other-version message). A run that would
+    # repeat a finished one bit for bit is skipped; --seeds-per-run makes each run new seeds.
+    params = {"config": cfg.model_dump(mode="json"), "other_version": "new", "skip_repeats": True}
+    if args.seeds_per_run:
+        params["seeds_per_run"] = args.seeds_per_run
+    _flow(cfg).serve(name=name, parameters=params, cron=args.cron, interval=args.interval,
+                     print_starting_message=False)
     return 0
 
 
@@ -195,16 +212,27 @@ def _compare(args: argparse.Namespace) -> int:
     cols = ["strategy", "runs", "lanes", "final_mean", "final_std", "auc_mean", "auc_std",
             "auc_ratio_random", "final_ratio_random", "wins_random"]
     for name in names:
-        rounds = (report.lane_rounds(Tracker(name, uri).child_histories(report.ERROR, ("strategy", "seed")))
-                  if name in existing else pd.DataFrame())
+        tracker = Tracker(name, uri) if name in existing else None
+        rounds = (report.lane_rounds(tracker.child_histories(report.ERROR, ("strategy", "seed")))
+                  if tracker else pd.DataFrame())
         if rounds.empty:
             continue
-        table = report.across_runs(rounds)
-        print(f"\n{name}: {rounds['parent_run_id'].nunique()} finished runs, "
-              f"{rounds['config_digest'].nunique()} distinct configs (final error; AUC = mean "
-              "test reconstruction error over rounds; ratios to random paired by run and seed; "
-              "a rerun's copy of a lane counted once)\n")
-        print(report.markdown(table[[c for c in cols if c in table]]))
+        groups = report.config_groups(rounds, tracker.parent_params())
+        if args.all:  # pooled on request: configs that differ are averaged together
+            groups = [("all configs", rounds, [f"{len(groups)} configs pooled (--all)"])]
+        elif len(groups) > 1:
+            print(f"\n{name}: {len(groups)} distinct configs, one table each, newest first "
+                  "(--all pools them)")
+        for i, (digest, rows, differ) in enumerate(groups):
+            table = report.across_runs(rows)
+            what = ("the newest config" if i == 0 else "differs from the newest in " +
+                    (", ".join(differ[:6]) + (" …" if len(differ) > 6 else "") if differ else "no setting shown"))
+            if args.all:
+                what = differ[0]
+            print(f"\n{name} [{digest}]: {rows['parent_run_id'].nunique()} finished runs, {what} "
+                  "(final error; AUC = mean test reconstruction error over rounds; ratios to "
+                  "random paired by run and seed; a lane run twice counted once)\n")
+            print(report.markdown(table[[c for c in cols if c in table]]))
         shown += 1
     if not shown:
         where = f"experiment '{args.experiment}'" if args.experiment else "any experiment"
@@ -213,9 +241,73 @@ def _compare(args: argparse.Namespace) -> int:
     return 0
 
 
+def _flow_run_of(run_id: str) -> tuple[str, str]:
+    """(Prefect flow run id, its API URL) of an MLflow parent run id (its tags) or of a Prefect
+    flow run id given directly."""
+    if "-" in run_id:  # a Prefect flow run id (a UUID); MLflow run ids are 32 hex digits
+        return run_id, os.environ.get("PREFECT_API_URL") or prefect_api.DEFAULT_PREFECT_API
+    from mlflow.exceptions import MlflowException
+
+    from geoal.tracking import client
+
+    uri = settings.mlflow_tracking_uri()
+    check_store(uri)
+    try:
+        tags = client(uri).get_run(run_id).data.tags
+    except MlflowException:
+        raise ConfigError(f"demonstrate: no MLflow run {run_id} in {uri}; give the parent run id "
+                          "`geoal run` printed (or the Prefect flow run id)") from None
+    if "prefect.flow_run_id" not in tags:
+        raise ConfigError(f"demonstrate: run {run_id} has no Prefect flow run (tag "
+                          "prefect.flow_run_id); give the parent run id of a stream run")
+    return tags["prefect.flow_run_id"], (os.environ.get("PREFECT_API_URL")
+                                         or tags.get("prefect.api_url") or prefect_api.DEFAULT_PREFECT_API)
+
+
+def _demonstrate(args: argparse.Namespace) -> int:
+    """Answer a stream run that waits for a person's demonstration (`flows.human`), then say
+    whether the flow accepted the file."""
+    import time
+
+    path = Path(args.file).absolute()
+    if not path.is_file():
+        raise ConfigError(f"demonstrate: {path}: no such file; give an .npz with 'observations' (F, D)")
+    flow_run_id, api = _flow_run_of(args.run_id)
+    prefect_api.check_server(api)
+    os.environ["PREFECT_API_URL"] = api  # before prefect reads its settings
+    from flows import human
+
+    asked = human.waiting_for(flow_run_id)
+    if asked is None:
+        raise ConfigError(f"demonstrate: run {args.run_id} is not waiting for a demonstration "
+                          f"(its flow run {flow_run_id} on {api} is not paused)")
+    if args.pair != asked.pair:
+        raise ConfigError(f"demonstrate: --pair {args.pair}, but run {args.run_id} asks for "
+                          f"{asked.pair}; answer with --pair {asked.pair}")
+    human.answer(flow_run_id, str(path))
+    deadline = time.monotonic() + 4 * human.POLL_SECONDS + 10
+    while time.monotonic() < deadline:  # the flow reads the file as soon as it resumes
+        time.sleep(0.5)
+        now = human.waiting_for(flow_run_id)
+        if now is not None and now.key != asked.key:
+            if now.pair == asked.pair and now.refused:
+                raise ConfigError(f"demonstrate: the flow refused {path}: {now.refused}")
+            break
+    print(f"sent {path} as the demonstration of {asked.pair} to flow run {flow_run_id}; the "
+          "run records it and goes on")
+    return 0
+
+
 def _ui(args: argparse.Namespace) -> int:
+    from geoal.tracking import UI_PORT, client, experiment_url
+
     uri = settings.mlflow_tracking_uri()
     print(f"MLflow UI for {uri} on http://127.0.0.1:{args.port} (Ctrl-C to stop)")
+    if uri.startswith("sqlite:///") and Path(uri.removeprefix("sqlite:///")).exists():
+        for e in client(uri).search_experiments():
+            if e.name != "Default":  # each experiment's runs in the model-training view
+                link = experiment_url(uri, e.experiment_id).replace(f":{UI_PORT}/", f":{args.port}/")
+                print(f"  {e.name}: {link}")
     cmd = [sys.executable, "-m", "mlflow", "ui", "--backend-store-uri", uri,
            "--host", "127.0.0.1", "--port", str(args.port)]
     if uri.startswith("sqlite:///") and "MLFLOW_TRACKING_URI" not in os.environ:
@@ -247,6 +339,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--resume-other-version", action="store_true",
                      help="continue an unfinished run even if other code made it (its finished "
                           "rounds keep that code's numbers)")
+    run.add_argument("--register", metavar="NAME",
+                     help="register the best lane's final model (stream: the last round's) in "
+                          "the MLflow model registry as NAME, alias 'best'")
     run.add_argument("--fresh", action="store_true",
                      help="start a new run even if an unfinished run of this config exists "
                           "(by default a rerun continues it)")
@@ -265,13 +360,28 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--cron", help="cron schedule, e.g. '0 3 * * *' (03:00 every day, UTC)")
     serve.add_argument("--interval", type=float, help="seconds between runs")
     serve.add_argument("--name", help="deployment name (default: the config's name)")
+    serve.add_argument("--seeds-per-run", type=int, metavar="N",
+                       help="each scheduled run runs the next N seeds no finished run of the "
+                            "config has run, so `geoal compare` gains N lanes per strategy a run "
+                            "(without it, a run that would repeat a finished one is skipped)")
     _runner_arguments(serve)
     serve.set_defaults(func=_serve)
     compare = sub.add_parser("compare", help="per-strategy table over every finished run of an "
                              "experiment, read from MLflow")
     compare.add_argument("experiment", nargs="?",
                          help="MLflow experiment (= config name); default: every experiment")
+    compare.add_argument("--all", action="store_true",
+                         help="pool the runs of different configs into one table (by default "
+                              "each distinct config gets its own)")
     compare.set_defaults(func=_compare)
+    demo_ = sub.add_parser("demonstrate", help="answer a stream run that waits for a person's "
+                           "demonstration (stream.oracle: human)")
+    demo_.add_argument("run_id", help="the MLflow parent run id `geoal run` printed (or the "
+                       "Prefect flow run id)")
+    demo_.add_argument("--pair", required=True, help="the movement asked for, e.g. A2A3")
+    demo_.add_argument("--file", required=True,
+                       help="an .npz with 'observations' (F, D): the movement's frames in order")
+    demo_.set_defaults(func=_demonstrate)
     ui = sub.add_parser("ui", help="open the MLflow UI on the project's store")
     ui.add_argument("--port", type=int, default=5000)
     ui.set_defaults(func=_ui)

@@ -272,6 +272,13 @@ class StreamConfig(Strict):
     """Frames of one requested demonstration (the movement between the pair's anchors)."""
     demos_per_request: PositiveInt = 1
     """Demonstrations recorded per exceeding trajectory and round (each with its own noise)."""
+    oracle: Literal["simulator", "human"] = "simulator"
+    """Who demonstrates a requested movement: the experiment's simulator, or a person — the
+    flow run pauses in Prefect until they answer with a file (Prefect UI form, or
+    ``geoal demonstrate RUN_ID --pair A2A3 --file demo.npz``; see `geoal.oracle.HumanOracle`)."""
+    human_timeout_hours: PositiveFloat = 24.0
+    """How long a paused flow run waits for a person's demonstration before it stops (its
+    files are kept; the same command asks again)."""
     geodesic_method: Literal["graph+discrete", "discrete", "graph", "nn"] = "graph+discrete"
     """Geodesic solver (`geoal.geometry.geodesic`)."""
     geodesic_graph: Literal["grid+knn", "knn", "grid"] = "grid+knn"
@@ -357,9 +364,10 @@ class ExperimentConfig(Strict):
         from geoal.experiments import get_experiment  # the registry imports this module
 
         dim = get_experiment(self.data.kind).observation_dim(self.data)
-        if dim is None:  # unreadable data: the experiment's check names the cause
-            return self
-        return self.model_copy(update={"model": self.model.model_copy(update={"x_dim": dim})})
+        if dim is not None:  # None: unreadable data, which the experiment's check names
+            # in place (frozen model): pydantic ignores a new instance returned from __init__
+            object.__setattr__(self, "model", self.model.model_copy(update={"x_dim": dim}))
+        return self
 
     @model_validator(mode="before")
     @classmethod
@@ -378,6 +386,15 @@ class ExperimentConfig(Strict):
         """A short, stable hash of what determines the results: the resolved config without
         ``runner`` and ``train.progress_bar`` (for run keys and tags)."""
         tree = self.model_dump(mode="json", exclude={"runner": True, "train": {"progress_bar"}})
+        blob = json.dumps(tree, sort_keys=True).encode()
+        return hashlib.sha256(blob).hexdigest()[:12]
+
+    def compare_digest(self) -> str:
+        """`digest` without ``acquisition.seeds``: runs that differ only in which seeds they ran
+        compare like with like (a lane depends on its own seed only), so `geoal compare` pools
+        them (a nightly schedule advancing its seeds, `geoal serve --seeds-per-run`)."""
+        tree = self.model_dump(mode="json", exclude={"runner": True, "train": {"progress_bar"},
+                                                     "acquisition": {"seeds"}})
         blob = json.dumps(tree, sort_keys=True).encode()
         return hashlib.sha256(blob).hexdigest()[:12]
 
@@ -460,13 +477,28 @@ def config_from_dict(tree: dict, source: str = "config") -> ExperimentConfig:
         raise ConfigError(one_line(err, source)) from None
 
 
+def _with_path(data: object, path: object) -> dict:
+    """``--set data.path=FILE``: the config's experiment keeps its section if it reads a file
+    (``kind: demos``, a plugin's); otherwise the section becomes a user's pool .npz (``kind: npz``)."""
+    if isinstance(data, Mapping) and "kind" in data:
+        from geoal.experiments import get_experiment  # the registry imports this module
+
+        try:
+            if "path" in get_experiment(str(data["kind"])).Data.model_fields:
+                return {**data, "path": path}
+        except ConfigError:  # an unknown kind: validation names it
+            pass
+    return {"kind": "npz", "path": path}
+
+
 def load_config(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> ExperimentConfig:
     """Read a YAML experiment file, apply ``--set a.b=value`` overrides, validate.
 
     Args:
         path: The YAML file.
         overrides: Items of the form ``a.b=value``. ``data.path=FILE.npz`` replaces the whole
-            data section by a user's .npz (``kind: npz``).
+            data section by a user's .npz (``kind: npz``), unless the config's experiment reads
+            a file itself (``kind: demos``: a user's stream experiment).
 
     Returns:
         The validated config.
@@ -489,7 +521,7 @@ def load_config(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -
     for item in overrides:
         key, value = parse_override(item)
         if key == "data.path":  # a user's own data replace the config's data section
-            tree["data"] = {"kind": "npz", "path": value}
+            tree["data"] = _with_path(tree.get("data"), value)
             continue
         _set_path(tree, key, value)
     return config_from_dict(tree, source=str(path))

@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
+
+from geoal.errors import DataError
 
 
 @dataclass(frozen=True)
@@ -40,3 +43,89 @@ class Oracle(ABC):
             shown: the demonstrations the model has been shown beyond the initial data (for
                 figures such as the distance to what was demonstrated).
         """
+
+
+@dataclass(frozen=True)
+class Request:
+    """A demonstration asked of a person."""
+
+    pair: str
+    """The movement, ``A2A3`` (from anchor 2 to anchor 3, 1-based as in the figures)."""
+    n_frames: int
+    """Frames the loop would record from a simulator (a person's file may hold any number ≥ 2)."""
+    x_dim: int
+    """D of each frame."""
+    attempt: int
+    """How many requests this oracle has made before (a unique key per request)."""
+    reason: str = ""
+    """Why the previous answer to this request was refused (empty on the first ask)."""
+
+    @property
+    def key(self) -> str:
+        """A key unique among one process's requests: ``A2A3-3``."""
+        return f"{self.pair}-{self.attempt}"
+
+
+def read_demonstration(path: str | Path, x_dim: int) -> Demonstration:
+    """A person's demonstration: an .npz with ``observations`` (F, D), F ≥ 2 frames in order,
+    and optionally ``states`` (F, S) (unknown states are NaN, S = 1).
+
+    Raises:
+        DataError: one line naming what is wrong with the file and how to write it.
+    """
+    path = Path(path)
+    how = "write it with numpy.savez(path, observations=frames) (frames: (F, D) float, F ≥ 2)"
+    if not path.is_file():
+        raise DataError(f"{path}: no such file; {how}")
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            arrays = {k: npz[k] for k in npz.files}
+    except Exception as err:  # noqa: BLE001 — unreadable for whatever reason
+        raise DataError(f"{path}: not a readable .npz ({err.__class__.__name__}); {how}") from None
+    obs = arrays.get("observations")
+    if obs is None:
+        raise DataError(f"{path}: no array 'observations' (has: {', '.join(sorted(arrays)) or 'none'}); {how}")
+    if obs.ndim != 2 or obs.shape[0] < 2 or obs.shape[1] != x_dim or not np.issubdtype(obs.dtype, np.number):
+        raise DataError(f"{path}: 'observations' has shape {obs.shape} and dtype {obs.dtype}; "
+                        f"expected (F, {x_dim}) numbers with F ≥ 2 frames")
+    if not np.isfinite(obs).all():
+        raise DataError(f"{path}: 'observations' holds NaN or inf; give finite frames")
+    states = arrays.get("states", np.full((len(obs), 1), np.nan))
+    states = states.reshape(len(obs), -1) if states.size % max(len(obs), 1) == 0 else None
+    if states is None:
+        raise DataError(f"{path}: 'states' must have one row per frame ({len(obs)})")
+    return Demonstration(obs.astype(np.float32), states.astype(np.float64))
+
+
+class HumanOracle(Oracle):
+    """A person demonstrates; the experiment's oracle (``world``) keeps the anchors and the
+    figures. Each request goes to ``ask`` (the flow supplies one that waits for a person:
+    `flows.human.ask`), which returns the path of the person's file; a file that
+    `read_demonstration` refuses is asked for again, with the reason.
+
+    Args:
+        world: the experiment's oracle (anchors, `Oracle.measure`); its demonstrator is unused.
+        ask: request → path of an .npz (`read_demonstration`).
+        x_dim: D of the model's observations.
+    """
+
+    def __init__(self, world: Oracle, ask: Callable[[Request], str], x_dim: int):
+        self.world, self.ask, self.x_dim = world, ask, x_dim
+        self._asked = 0
+
+    def anchor_observations(self) -> np.ndarray:
+        return self.world.anchor_observations()
+
+    def measure(self, frames: np.ndarray, shown: Sequence[Demonstration]) -> dict[str, float]:
+        return self.world.measure(frames, shown)
+
+    def demonstrate(self, i: int, j: int, n_frames: int, seed: int) -> Demonstration:
+        """Ask until a file is accepted (``seed`` is unused: a person is not seeded)."""
+        reason = ""
+        while True:
+            request = Request(f"A{i + 1}A{j + 1}", n_frames, self.x_dim, self._asked, reason)
+            self._asked += 1
+            try:
+                return read_demonstration(self.ask(request), self.x_dim)
+            except DataError as err:
+                reason = str(err)

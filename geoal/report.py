@@ -96,23 +96,75 @@ def comparison(rounds: pd.DataFrame, baseline: str = "random") -> pd.DataFrame:
 
 def across_runs(rounds: pd.DataFrame, baseline: str = "random") -> pd.DataFrame:
     """`comparison` over several flow runs: a lane is (run, seed), so ratios pair the strategies
-    of one seed within one run. A rerun of the same config (same digest) repeats its lanes bit
-    for bit, so each (config digest, strategy, seed) lane counts once (the newest run's).
+    of one seed within one run. A rerun of the same config repeats its lanes bit for bit (a lane
+    depends on its own seed only), so each (compare digest — the config without its seed list —,
+    strategy, seed) lane counts once (the newest run's).
     Adds ``runs`` (runs contributing lanes of the strategy) and names the lane count ``lanes``.
 
     Args:
         rounds: `lane_rounds` of the lanes' MLflow histories (the rounds table with ``parent_run_id``,
             ``config_digest`` and ``start_time`` columns).
     """
-    lanes = rounds[["parent_run_id", "config_digest", "start_time", "strategy", "seed"]]
+    digest = "compare_digest" if "compare_digest" in rounds else "config_digest"
+    lanes = rounds[["parent_run_id", digest, "start_time", "strategy", "seed"]]
     keep = (lanes.drop_duplicates().sort_values("start_time", ascending=False)
-            .drop_duplicates(["config_digest", "strategy", "seed"]))
+            .drop_duplicates([digest, "strategy", "seed"]))
     rounds = rounds.merge(keep[["parent_run_id", "strategy", "seed"]])
     keyed = rounds.assign(seed=rounds["parent_run_id"].str[:8] + "/" + rounds["seed"].astype(str))
     table = comparison(keyed, baseline).rename(columns={"seeds": "lanes"})
     n_runs = rounds.groupby("strategy")["parent_run_id"].nunique()
     table.insert(1, "runs", table["strategy"].map(n_runs).astype(int))
     return table.sort_values("auc_mean", kind="stable").reset_index(drop=True)
+
+
+def headline(table: pd.DataFrame, baseline: str = "random") -> str:
+    """The comparison in one line: the strategy with the lowest AUC, its paired ratio to
+    ``baseline`` and on how many seeds it beat it."""
+    best = table.sort_values("auc_mean", kind="stable").iloc[0]
+    seeds = int(table["seeds"].max()) if "seeds" in table else int(table["lanes"].max())
+    text = f"{best['strategy']} has the lowest error AUC ({best['auc_mean']:.4g})"
+    if f"auc_ratio_{baseline}" in table and best["strategy"] != baseline:
+        text += (f", {best[f'auc_ratio_{baseline}']:.3g}× {baseline}'s (lower on "
+                 f"{best[f'wins_{baseline}']} seeds)")
+    return f"{text}; {len(table)} strategies × {seeds} seeds"
+
+
+def stream_headline(rounds: pd.DataFrame, limit: int) -> str:
+    """A stream run in one line: how it ended and the demonstrations it used.
+
+    Args:
+        rounds: the run's rounds.csv (``round``, ``requested``, ``n_demonstrations``,
+            ``n_exceeding``).
+        limit: ``stream.rounds`` (the most retrainings).
+    """
+    last = rounds.sort_values("round").iloc[-1]
+    n = int(last["n_demonstrations"])
+    if int(last["n_exceeding"]) == 0:
+        return f"no trajectory exceeds τ after round {int(last['round'])} ({n} demonstrations)"
+    return (f"round limit {limit} reached with {int(last['n_exceeding'])} trajectories above τ "
+            f"({n} demonstrations)")
+
+
+IGNORED_SETTINGS = ("acquisition.seeds", "runner.", "train.progress_bar")
+"""Params that do not make configs differ for `config_groups` (seeds pool; execution only)."""
+
+
+def config_groups(rounds: pd.DataFrame, params: dict[str, dict[str, str]]
+                  ) -> list[tuple[str, pd.DataFrame, list[str]]]:
+    """The lanes of ``rounds`` split by config (``compare_digest``), newest config first: for
+    each, its digest, its rows and the settings in which it differs from the newest config
+    (``key=value``, from the parents' ``params``)."""
+    digest = "compare_digest" if "compare_digest" in rounds else "config_digest"
+    newest = (rounds.sort_values("start_time", ascending=False)
+              .drop_duplicates(digest)[[digest, "parent_run_id"]])
+    ref = params.get(newest["parent_run_id"].iloc[0], {})
+    out = []
+    for d, parent in newest.itertuples(index=False):
+        own = params.get(parent, {})
+        differ = [f"{k}={own.get(k, '—')}" for k in sorted(set(ref) | set(own))
+                  if own.get(k) != ref.get(k) and not k.startswith(IGNORED_SETTINGS)]
+        out.append((d, rounds[rounds[digest] == d], differ))
+    return out
 
 
 def comparison_metrics(table: pd.DataFrame) -> dict[str, float]:

@@ -145,6 +145,18 @@ def unfinished(root: Path, key: str, uri: str) -> list[Path]:
     return sorted(found, key=lambda p: (p / RUN_FILE).stat().st_mtime, reverse=True)
 
 
+def repeated(root: Path, key: str, uri: str) -> Path | None:
+    """The newest finished run folder with this key and store made by this code: a new run of
+    the same config would repeat it bit for bit (a scheduled run skips it, `geoal serve`)."""
+    if not root.is_dir():
+        return None
+    here = code_version()
+    found = [f for f in root.iterdir() if f.is_dir() and (rec := _record(f)) and
+             rec.get("key") == key and rec.get("uri") == uri and rec.get("status") == "finished"
+             and same_code(rec.get("code"), here)]
+    return max(found, key=lambda p: (p / RUN_FILE).stat().st_mtime, default=None)
+
+
 CODE = ("geoal", "flows")
 """The folders whose content is the code of a run (docs and tests do not change its numbers)."""
 

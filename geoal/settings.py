@@ -8,6 +8,7 @@ anything in geoal, so that:
 * Prefect keeps its state under the project (``PREFECT_HOME=<project>/.prefect``);
 * dask.distributed and MLflow log warnings only (``DASK_LOGGING__DISTRIBUTED``,
   ``MLFLOW_LOGGING_LEVEL``);
+* geoal's log lines reach the Prefect flow and task run logs (``PREFECT_LOGGING_EXTRA_LOGGERS``);
 * MLflow writes to ``sqlite:///<project>/mlruns/mlflow.db`` with artifacts under ``mlruns/``;
 * the flows write under ``<project>/outputs`` (``GEOAL_OUTPUTS`` overrides, read at import).
 
@@ -37,6 +38,10 @@ _DEFAULTS = {
     "PREFECT_HOME": str(PROJECT_ROOT / ".prefect"),
     "DASK_LOGGING__DISTRIBUTED": "warning",  # dask's per-worker INFO lines drown the progress
     "MLFLOW_LOGGING_LEVEL": "WARNING",  # "Creating initial MLflow database tables..." etc.
+    # geoal's progress lines (rounds, lanes, requests for demonstrations) also go to the flow
+    # and task run logs of the Prefect API; outside a flow run they stay local, silently
+    "PREFECT_LOGGING_EXTRA_LOGGERS": "geoal",
+    "PREFECT_LOGGING_TO_API_WHEN_MISSING_FLOW": "ignore",
 }
 
 
@@ -64,7 +69,7 @@ def configure_logging() -> None:
     """geoal's progress lines (logger ``geoal``, INFO) on stderr, once per process: the command
     line's process and every Dask worker that runs a task (`flows.common.setup`)."""
     geoal_log = logging.getLogger("geoal")
-    if geoal_log.handlers:
+    if any(isinstance(h, _Stderr) for h in geoal_log.handlers):  # Prefect adds its API handler
         return
     handler = _Stderr()
     handler.setFormatter(logging.Formatter("%(message)s"))

@@ -228,9 +228,13 @@ def _save_demos(store: RunStore, demos: Sequence[Recorded]) -> None:
     if not demos:
         return
     n = [len(d.demo.observations) for d in demos]
+    states = [d.demo.states.reshape(k, -1) for d, k in zip(demos, n, strict=True)]
+    width = max(s.shape[1] for s in states)  # a person's file may give no states: NaN columns
+    states = [np.pad(s.astype(np.float64), ((0, 0), (0, width - s.shape[1])), constant_values=np.nan)
+              for s in states]
     store.save_arrays("demos", {
         "observations": np.concatenate([d.demo.observations.astype(np.float32) for d in demos]),
-        "states": np.concatenate([d.demo.states.reshape(k, -1) for d, k in zip(demos, n, strict=True)]),
+        "states": np.concatenate(states),
         "round": np.repeat([d.round for d in demos], n), "pair": np.repeat([d.pair for d in demos], n),
         "demo": np.repeat([d.index for d in demos], n)})
 
@@ -256,9 +260,13 @@ def stream_round(cfg: ExperimentConfig, x0: np.ndarray, oracle: Oracle, store: R
     for k in requested:
         pair = trajs[k].pair
         for d in range(scfg.demos_per_request):
-            new.append(earlier.pop((k, d), None) or Recorded(
-                r, k, d, oracle.demonstrate(pair.i, pair.j, scfg.demo_frames,
-                                            derive_seed(seed, "demo", r, k, d))))
+            if (kept := earlier.pop((k, d), None)) is not None:
+                new.append(kept)
+                continue
+            new.append(Recorded(r, k, d, oracle.demonstrate(pair.i, pair.j, scfg.demo_frames,
+                                                            derive_seed(seed, "demo", r, k, d))))
+            # recorded at once: a demonstration (a person's above all) survives a crash
+            _save_demos(store, [*shown, *new, *earlier.values()])
     for key in earlier:  # recorded before an interruption but not requested again: kept
         log.warning("round %d: a demonstration recorded before the crash (pair %d, demo %d) was "
                     "not requested again; kept", r, *key)

@@ -20,11 +20,13 @@ import logging
 import tempfile
 import time
 import urllib.request
+import warnings
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import TypeVar
 from urllib.parse import urlparse
 
+import numpy as np
 import pandas as pd
 import yaml
 from mlflow.entities import Metric, Param
@@ -44,6 +46,24 @@ SEARCH_PAGE = 5000
 """Runs per search page (MLflow allows up to 50 000)."""
 MAX_TAG_VAL_LENGTH = 8000
 """MLflow's limit on a tag value (mlflow.utils.validation, MLflow 3)."""
+EXPERIMENT_KIND = ("mlflow.experimentKind", "custom_model_development")
+"""The experiment tag MLflow 3's UI and clients read to tell model training from GenAI work
+(without it the UI opens an experiment in its GenAI view, "Send your first trace")."""
+DESCRIPTION = "mlflow.note.content"
+"""The run tag the UI renders as the run's description (markdown)."""
+UI_PORT = 5000
+"""Port of `geoal ui` (the MLflow UI on the project's store)."""
+
+
+class _Chosen(logging.Filter):
+    """Drops mlflow.pytorch's warning about the pickle format on every model logged: geoal
+    chooses it (the logged model loads as the IWAE itself) and says so once, here."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return "Pickle or CloudPickle" not in record.getMessage()
+
+
+logging.getLogger("mlflow.pytorch").addFilter(_Chosen())
 
 
 def _unreachable(err: MlflowException) -> bool:
@@ -141,6 +161,25 @@ def artifact_root(uri: str) -> str | None:
     return (db.parent / "artifacts").as_uri()
 
 
+def ui_base(uri: str) -> str:
+    """Where the MLflow UI of a store answers: a tracking server serves its own; a local store's
+    is `geoal ui` on `UI_PORT`."""
+    if urlparse(uri).scheme in ("http", "https"):
+        return uri.rstrip("/")
+    return f"http://127.0.0.1:{UI_PORT}"
+
+
+def experiment_url(uri: str, experiment_id: str) -> str:
+    """The UI page of an experiment's runs, in the model-training view (MLflow 3's UI honours
+    ``workflowType`` on the experiment's route)."""
+    return f"{ui_base(uri)}/#/experiments/{experiment_id}/runs?workflowType=machine_learning"
+
+
+def run_url(uri: str, experiment_id: str, run_id: str) -> str:
+    """The UI page of one run."""
+    return f"{ui_base(uri)}/#/experiments/{experiment_id}/runs/{run_id}"
+
+
 class Tracker:
     """An MLflow store and one experiment, written through explicit run ids.
 
@@ -156,16 +195,20 @@ class Tracker:
 
     @_retry
     def _experiment(self, name: str) -> str:
+        """The experiment's id (created if new), tagged with its kind (`EXPERIMENT_KIND`)."""
         found = self.client.get_experiment_by_name(name)
-        if found is not None:
-            return found.experiment_id
-        try:
-            return self.client.create_experiment(name, artifact_location=artifact_root(self.uri))
-        except MlflowException:  # created meanwhile by another writer
-            found = self.client.get_experiment_by_name(name)
-            if found is None:
-                raise
-            return found.experiment_id
+        if found is None:
+            try:
+                eid = self.client.create_experiment(name, artifact_location=artifact_root(self.uri),
+                                                    tags=dict([EXPERIMENT_KIND]))
+                return eid
+            except MlflowException:  # created meanwhile by another writer
+                found = self.client.get_experiment_by_name(name)
+                if found is None:
+                    raise
+        if found.tags.get(EXPERIMENT_KIND[0]) != EXPERIMENT_KIND[1]:  # made by an older geoal
+            self.client.set_experiment_tag(found.experiment_id, *EXPERIMENT_KIND)
+        return found.experiment_id
 
     # ------------------------------------------------------------------ runs
 
@@ -240,6 +283,97 @@ class Tracker:
         """A local file as an artifact (under ``folder``)."""
         self.client.log_artifact(run_id, str(path), folder)
 
+    @_retry
+    def set_tags(self, run_id: str, tags: Mapping[str, str]) -> None:
+        """Tags of a run, in one batch."""
+        from mlflow.entities import RunTag
+
+        self.client.log_batch(run_id, tags=[RunTag(k, str(v)) for k, v in tags.items()])
+
+    @_retry
+    def set_description(self, run_id: str, markdown: str) -> None:
+        """The run's description on its UI page (rendered markdown; `DESCRIPTION`)."""
+        self.client.set_tag(run_id, DESCRIPTION, markdown)
+
+    @_retry
+    def log_datasets(self, run_id: str, arrays: Mapping[str, np.ndarray], source: str,
+                     contexts: Mapping[str, str]) -> None:
+        """Arrays as the run's input datasets (the UI's Datasets column), each with MLflow's
+        digest of its values.
+
+        Args:
+            arrays: dataset name → (N, D) array.
+            source: where the arrays live (a file URI or path: the run's ``data.npz``).
+            contexts: dataset name → its role (``training``, ``test``, ``pool``, …).
+        """
+        import mlflow.data
+        from mlflow.entities import DatasetInput, InputTag
+
+        logged = {(d.dataset.name, d.dataset.digest) for d in self.client.get_run(run_id).inputs.dataset_inputs}
+        inputs = []
+        for name, array in arrays.items():
+            with warnings.catch_warnings():  # a file URI fits two of MLflow's source classes alike
+                warnings.filterwarnings("ignore", message=".*interpreted in multiple ways.*")
+                dataset = mlflow.data.from_numpy(np.asarray(array), source=source, name=name)
+            entity = dataset._to_mlflow_entity()
+            if (entity.name, entity.digest) not in logged:  # a resumed run logs them once
+                inputs.append(DatasetInput(entity, [InputTag("mlflow.data.context", contexts[name])]))
+        if inputs:
+            self.client.log_inputs(run_id, datasets=inputs)
+
+    @_retry
+    def logged_model(self, run_id: str, name: str) -> str | None:
+        """The URI (``models:/<id>``) of the model named ``name`` logged by the run, if any."""
+        found = self.client.search_logged_models(
+            [self.experiment_id], filter_string=f"source_run_id = '{run_id}' AND name = '{name}'",
+            max_results=1)
+        return f"models:/{found[0].model_id}" if found else None
+
+    @_retry
+    def log_model(self, run_id: str, model, name: str, example: np.ndarray, step: int = 0) -> str:
+        """A torch model as an MLflow model of the run (mlflow.pytorch, pickled: loading gives
+        the module with all its methods), with its signature and an input example; logged once
+        (a resumed run finds it). Returns its URI, for `mlflow.pytorch.load_model`.
+
+        Args:
+            model: a module whose ``forward`` maps (B, D) float32 to its prediction.
+            example: (B, D) float32 rows of the data it takes.
+        """
+        if (uri := self.logged_model(run_id, name)) is not None:
+            return uri
+        import mlflow
+        import mlflow.pytorch
+        import torch
+        from mlflow.models import infer_signature
+
+        mlflow.set_tracking_uri(self.uri)  # Model.log resolves the store through the fluent API
+        example = np.asarray(example, dtype=np.float32)
+        with torch.no_grad():
+            out = model(torch.as_tensor(example)).numpy()
+        # created here: left to Model.log, the model lands in the fluent API's current
+        # experiment ("Default"), not the run's (measured)
+        entity = self.client.create_logged_model(self.experiment_id, name=name, source_run_id=run_id)
+        info = mlflow.pytorch.log_model(
+            model, name=name, run_id=run_id, model_id=entity.model_id, step=step,
+            signature=infer_signature(example, out), input_example=example,
+            serialization_format="pickle",  # loads as the IWAE itself, every method with it
+            pip_requirements=[f"torch=={torch.__version__.split('+')[0]}"])  # no inference run
+        return info.model_uri
+
+    @_retry
+    def register(self, model_uri: str, name: str, alias: str) -> str:
+        """Register a logged model as a new version of ``name`` and point ``alias`` at it
+        (registry aliases: MLflow's stages are deprecated). Returns the version."""
+        try:
+            self.client.create_registered_model(name)
+        except MlflowException as err:
+            if "already exists" not in str(err).lower():
+                raise
+        run_id = self.client.get_logged_model(model_uri.removeprefix("models:/")).source_run_id
+        version = self.client.create_model_version(name, model_uri, run_id=run_id).version
+        self.client.set_registered_model_alias(name, alias, version)
+        return str(version)
+
     # ------------------------------------------------------------------ reading
 
     @_retry
@@ -294,7 +428,7 @@ class Tracker:
                         ) -> pd.DataFrame:
         """The metric histories of every finished child run (``geoal.role`` = ``role``) of every
         finished parent run of the experiment, as one table: a row per (parent run, child run,
-        step) with parent_run_id, config_digest and start_time of the parent, the child's
+        step) with parent_run_id, config_digest, compare_digest and start_time of the parent, the child's
         ``tags`` (as strings), ``step`` and every metric whose key starts with ``prefix``.
         Empty when there is none. Two searches (parents, children) when the children carry
         their `CURVES` tag (`log_curves`)."""
@@ -305,8 +439,9 @@ class Tracker:
             parent = parents.get(child.data.tags.get("mlflow.parentRunId", ""))
             if parent is None:
                 continue
-            head = {"parent_run_id": parent.info.run_id,
-                    "config_digest": parent.data.tags.get("config_digest", ""),
+            digest = parent.data.tags.get("config_digest", "")
+            head = {"parent_run_id": parent.info.run_id, "config_digest": digest,
+                    "compare_digest": parent.data.tags.get("compare_digest", digest),
                     "start_time": parent.info.start_time,
                     **{t: child.data.tags.get(t, "") for t in tags}}
             curves = self._curves(child, prefix)
@@ -318,6 +453,17 @@ class Tracker:
         order = {rid: i for i, rid in enumerate(parents)}  # newest parent first, as searched
         return out.sort_values("parent_run_id", key=lambda c: c.map(order), kind="stable",
                                ignore_index=True)
+
+    def seeds_used(self, compare_digest: str) -> set[int]:
+        """The seeds of every finished parent run tagged with this ``compare_digest``."""
+        runs = self._search("tags.`geoal.role` = 'parent' and attributes.status = 'FINISHED' "
+                            f"and tags.compare_digest = '{compare_digest}'")
+        return {int(s) for r in runs for s in r.data.tags.get("seeds", "").split()}
+
+    def parent_params(self) -> dict[str, dict[str, str]]:
+        """Every finished parent run's params (the flattened config): run id → {key: value}."""
+        return {p.info.run_id: dict(p.data.params) for p in self._search(
+            "tags.`geoal.role` = 'parent' and attributes.status = 'FINISHED'")}
 
     def children(self, parent_id: str) -> list:
         """The child runs of a parent run."""

@@ -21,6 +21,7 @@ from tests.conftest import tiny_config
 
 STRATEGIES = ("mf", "max_entropy", "random", "max_loss", "mf_diverse")
 PNG = b"\x89PNG\r\n\x1a\n"
+REGISTERED = "tiny-best"
 
 
 @pytest.fixture(scope="session")
@@ -38,8 +39,8 @@ def flow_runs(prefect_api, tmp_path_factory):
     np.savez(root / "mine.npz", train=data.train, test=data.test, pool=data.pool)
     user = cfg.model_copy(update={"data": Npz.Data(path=str(root / "mine.npz"))})
     uri = f"sqlite:///{root / 'store' / 'mlflow.db'}"
-    runs = [pool_active_learning(c, uri=uri, outputs=str(root / "out"))
-            for c in (cfg, user)]
+    runs = [pool_active_learning(c, uri=uri, outputs=str(root / "out"), register_as=register)
+            for c, register in ((cfg, REGISTERED), (user, None))]
     return cfg, Tracker(cfg.name, uri), *runs
 
 
@@ -172,11 +173,121 @@ def test_compare_reads_every_finished_run_back_from_mlflow(flow_runs, capsys, mo
     assert set(rounds["parent_run_id"]) == {first.parent_run_id, second.parent_run_id}
     assert len(rounds) == 2 * len(STRATEGIES) * (cfg.acquisition.rounds + 1)
     monkeypatch.setenv("MLFLOW_TRACKING_URI", tracker.uri)
-    assert cli.main(["compare", cfg.name]) == 0
+    assert cli.main(["compare", cfg.name]) == 0  # two configs (toy, npz): a table each
     out = capsys.readouterr().out
-    assert "2 finished runs, 2 distinct configs" in out
+    assert "2 distinct configs, one table each" in out
+    assert out.count("1 finished runs") == 2 and "data.kind=toy" in out
+    assert sum(line.startswith("| mf |") for line in out.splitlines()) == 2
+    assert cli.main(["compare", cfg.name, "--all"]) == 0  # pooled only when asked
+    out = capsys.readouterr().out
+    assert "2 finished runs, 2 configs pooled (--all)" in out
     row = next(line for line in out.splitlines() if line.startswith("| mf |"))
     cells = [c.strip() for c in row.strip("|").split("|")]
     own = pd.DataFrame(first.tables["comparison"]).set_index("strategy").loc["mf"]
     assert cells[1:3] == ["2", "2"]  # runs, lanes
     assert float(cells[3]) == pytest.approx(own["final_mean"], rel=1e-3)  # identical lanes
+
+
+def _reconstruct(model, x: np.ndarray) -> np.ndarray:
+    import torch
+
+    with torch.no_grad():
+        return model(torch.as_tensor(x)).numpy()
+
+
+def test_lane_and_round_zero_models_load_from_mlflow_as_their_checkpoints(flow_runs):
+    """Each lane's final model and the seed's round-0 model are MLflow models (signature,
+    input example) that `mlflow.pytorch.load_model` returns as the IWAE of the checkpoint."""
+    import mlflow
+    import mlflow.pytorch
+    from mlflow.models import get_model_info
+
+    from flows.pool import FINAL_MODEL
+    from geoal.model import load_model
+
+    cfg, tracker, first, _ = flow_runs
+    mlflow.set_tracking_uri(tracker.uri)
+    x = experiment(cfg).dataset().test[:50]
+    for run in tracker.children(first.parent_run_id):
+        uri = tracker.logged_model(run.info.run_id, FINAL_MODEL)
+        info = get_model_info(uri)
+        assert tuple(info.signature.inputs.to_dict()[0]["tensor-spec"]["shape"]) == (-1, 2)
+        loaded = mlflow.pytorch.load_model(uri)
+        ckpt, _ = load_model(f"{first.out}/{run.info.run_name}/round-{cfg.acquisition.rounds}/model.pt")
+        np.testing.assert_array_equal(_reconstruct(loaded, x), _reconstruct(ckpt, x))
+        assert loaded.variance == "rbf" and float(loaded.rbf.alpha) == float(ckpt.rbf.alpha)
+    zero = mlflow.pytorch.load_model(tracker.logged_model(first.parent_run_id, "round0-seed0"))
+    ckpt, _ = load_model(f"{first.out}/seed-0/round-0/model.pt")
+    np.testing.assert_array_equal(_reconstruct(zero, x), _reconstruct(ckpt, x))
+
+
+def test_register_points_the_alias_at_the_best_lanes_final_model(flow_runs):
+    import mlflow.pytorch
+
+    from flows.pool import best_lane
+    from geoal.model import load_model
+
+    cfg, tracker, first, second = flow_runs
+    assert first.registered == f"{REGISTERED} v1 @best" and second.registered == ""
+    rounds = pd.read_csv(f"{first.out}/rounds.csv")
+    last = rounds[rounds["round"] == cfg.acquisition.rounds]
+    lane = best_lane(rounds)
+    assert lane == "{}-seed0".format(last.loc[last["test_recon_error"].idxmin(), "strategy"])
+    version = tracker.client.get_model_version_by_alias(REGISTERED, "best")
+    assert tracker.client.get_run(version.run_id).info.run_name == lane
+    x = experiment(cfg).dataset().test[:50]
+    ckpt, _ = load_model(f"{first.out}/{lane}/round-{cfg.acquisition.rounds}/model.pt")
+    np.testing.assert_array_equal(
+        _reconstruct(mlflow.pytorch.load_model(f"models:/{REGISTERED}@best"), x), _reconstruct(ckpt, x))
+
+
+def test_runs_carry_their_datasets_and_the_parent_its_description(flow_runs):
+    """train/test/pool on the parent and every lane with the digest of the run's data.npz; the
+    experiment is tagged as model training; the parent's description is the comparison."""
+    import mlflow.data
+
+    from geoal.tracking import DESCRIPTION, EXPERIMENT_KIND
+
+    cfg, tracker, first, _ = flow_runs
+    data = experiment(cfg).dataset()
+    want = {k: mlflow.data.from_numpy(getattr(data, k), name=k).digest for k in ("train", "test", "pool")}
+    for run in [tracker.client.get_run(first.parent_run_id), *tracker.children(first.parent_run_id)]:
+        got = {d.dataset.name: d.dataset.digest for d in run.inputs.dataset_inputs}
+        assert got == want, run.info.run_name
+    assert tracker.client.get_experiment(tracker.experiment_id).tags[EXPERIMENT_KIND[0]] == EXPERIMENT_KIND[1]
+    text = tracker.client.get_run(first.parent_run_id).data.tags[DESCRIPTION]
+    assert text.startswith(f"**{cfg.name}**: {first.headline}")
+    assert "| strategy | seeds |" in text and "| mf |" in text
+    best = pd.DataFrame(first.tables["comparison"]).sort_values("auc_mean").iloc[0]["strategy"]
+    assert first.headline.startswith(f"{best} has the lowest error AUC")
+
+
+def test_the_prefect_flow_run_is_named_logs_progress_and_publishes_artifacts(flow_runs):
+    """In the Prefect API: the flow run is named after the config and its digest, its task runs
+    include the data task, geoal's progress lines are in its logs, and it published the
+    comparison (markdown) and a link to the MLflow parent run."""
+    from uuid import UUID
+
+    from prefect import get_client
+    from prefect.client.schemas.filters import ArtifactFilter, ArtifactFilterFlowRunId, LogFilter, LogFilterFlowRunId
+
+    from geoal.tracking import run_url
+
+    from prefect.logging.handlers import APILogHandler
+
+    cfg, tracker, first, _ = flow_runs
+    APILogHandler().flush()  # the log worker sends in batches
+    flow_run_id = UUID(tracker.client.get_run(first.parent_run_id).data.tags["prefect.flow_run_id"])
+    with get_client(sync_client=True) as client:
+        assert client.read_flow_run(flow_run_id).name == f"{cfg.name}-{cfg.digest()}"
+        logs = [entry.message for entry in client.read_logs(
+            log_filter=LogFilter(flow_run_id=LogFilterFlowRunId(any_=[flow_run_id])))]
+        artifacts = client.read_artifacts(artifact_filter=ArtifactFilter(
+            flow_run_id=ArtifactFilterFlowRunId(any_=[flow_run_id])))
+        tasks = {t.name for t in client.read_task_runs() if t.flow_run_id == flow_run_id}
+    assert {"data", "round0-seed0", "mf-seed0", "comparison"} <= tasks
+    assert any(m.startswith("lane mf-seed0 done") for m in logs)  # from the flow
+    assert any("round 1/2" in m for m in logs)  # from a lane's task
+    keyed = {a.key: a.data for a in artifacts}
+    assert "| mf |" in keyed["tiny"] and first.headline in keyed["tiny"]
+    assert run_url(tracker.uri, tracker.experiment_id, first.parent_run_id) in keyed["tiny-mlflow"]

@@ -28,6 +28,25 @@ class Dataset:
         """Observation dimension D."""
         return int(self.train.shape[1])
 
+    def arrays(self) -> dict[str, np.ndarray]:
+        """Everything as named arrays (a run's data.npz; `from_arrays` inverts it)."""
+        out = {"train": self.train, "test": self.test, "pool": self.pool}
+        for split in ("train", "test", "pool"):
+            if (region := getattr(self, f"{split}_region")) is not None:
+                out[f"{split}_region"] = region
+        if self.region_names is not None:
+            out["region_ids"] = np.array(list(self.region_names), dtype=np.int64)
+            out["region_names"] = np.array(list(self.region_names.values()), dtype=np.str_)
+        return out
+
+    @classmethod
+    def from_arrays(cls, arrays: dict[str, np.ndarray]) -> Dataset:
+        """The data set `arrays` wrote."""
+        names = (dict(zip(arrays["region_ids"].tolist(), arrays["region_names"].tolist(), strict=True))
+                 if "region_ids" in arrays else None)
+        return cls(arrays["train"], arrays["test"], arrays["pool"], arrays.get("train_region"),
+                   arrays.get("test_region"), arrays.get("pool_region"), names)
+
 
 def npz_columns(path: str | Path, name: str) -> int | None:
     """The columns D of the (N, D) array ``name`` in an .npz, or None if the file or array cannot

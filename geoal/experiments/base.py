@@ -48,7 +48,8 @@ EXPERIMENTS: dict[str, type[Experiment]] = {}
 """The registry: ``data.kind`` → experiment class (built-ins appear once first asked for)."""
 
 BUILTIN = {"toy": "geoal.experiments.toy", "npz": "geoal.experiments.npz",
-           "pendulum": "geoal.experiments.pendulum", "panda": "geoal.experiments.panda"}
+           "pendulum": "geoal.experiments.pendulum", "panda": "geoal.experiments.panda",
+           "demos": "geoal.experiments.demos"}
 """Built-in experiments by kind → the module that registers them (imported on first use)."""
 
 

@@ -140,7 +140,8 @@ def show_progress(setting: bool | None) -> bool:
 
 def _quiet_lightning() -> None:
     """Lightning prints hardware and tips banners for every Trainer; geoal builds many."""
-    for name in ("lightning.pytorch", "lightning.fabric", "lightning"):
+    for name in ("lightning.pytorch", "lightning.fabric", "lightning", "pytorch_lightning",
+                 "lightning_fabric"):  # the last two: standalone packages MLflow's extras bring
         logging.getLogger(name).setLevel(logging.WARNING)
     warnings.filterwarnings("ignore", message=".*LeafSpec.*")
     warnings.filterwarnings("ignore", message=".*does not have many workers.*")
