@@ -135,7 +135,7 @@ def waiting_for(flow_run_id: UUID | str) -> Asked | None:
             except Exception:  # noqa: BLE001 — no description saved: the pair is enough
                 text = ""
         key = details.pause_key or ""
-        return Asked(key, key.rpartition("-")[0], _plain(text))
+        return Asked(key, key.rpartition("-")[0].upper(), _plain(text))
 
 
 def _plain(value: Any) -> str:

@@ -62,8 +62,9 @@ class Request:
 
     @property
     def key(self) -> str:
-        """A key unique among one process's requests: ``A2A3-3``."""
-        return f"{self.pair}-{self.attempt}"
+        """A key unique among one process's requests, lowercase (Prefect's rule for pause and
+        input keys): ``a2a3-3``."""
+        return f"{self.pair.lower()}-{self.attempt}"
 
 
 def read_demonstration(path: str | Path, x_dim: int) -> Demonstration:

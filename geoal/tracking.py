@@ -176,8 +176,10 @@ def experiment_url(uri: str, experiment_id: str) -> str:
 
 
 def run_url(uri: str, experiment_id: str, run_id: str) -> str:
-    """The UI page of one run."""
-    return f"{ui_base(uri)}/#/experiments/{experiment_id}/runs/{run_id}"
+    """The UI page of one run, in the model-training view (without the parameter a new browser
+    shows it in the GenAI view's side bar)."""
+    return (f"{ui_base(uri)}/#/experiments/{experiment_id}/runs/{run_id}"
+            "?workflowType=machine_learning")
 
 
 class Tracker:

@@ -291,3 +291,32 @@ def test_the_prefect_flow_run_is_named_logs_progress_and_publishes_artifacts(flo
     keyed = {a.key: a.data for a in artifacts}
     assert "| mf |" in keyed["tiny"] and first.headline in keyed["tiny"]
     assert run_url(tracker.uri, tracker.experiment_id, first.parent_run_id) in keyed["tiny-mlflow"]
+
+
+def test_scheduled_runs_advance_their_seeds_and_skip_a_repeat(prefect_api, tmp_path, capsys, monkeypatch):
+    """`geoal serve --seeds-per-run 1`: each run takes the next seed no finished run of the
+    config has run, and `geoal compare` pools them into one table (one config); a scheduled
+    run that would repeat a finished one bit for bit is skipped, writing nothing."""
+    from flows.pool import pool_active_learning
+    from geoal import cli
+
+    cfg = tiny_config(warmup_steps=60, rbf_steps=60, max_retries=0).model_copy(update={
+        "name": "nightly", "data": Toy.Data(n_train=400, n_test=200, n_pool=200),
+        "acquisition": AcquisitionConfig(strategies=("mf", "random"), seeds=(0,), k=4, rounds=1)})
+    uri, out = f"sqlite:///{tmp_path / 'mlflow.db'}", str(tmp_path / "out")
+    nights = [pool_active_learning(cfg, uri=uri, outputs=out, seeds_per_run=1, skip_repeats=True)
+              for _ in range(2)]
+    tracker = Tracker(cfg.name, uri)
+    seeds = [tracker.client.get_run(r.parent_run_id).data.tags["seeds"] for r in nights]
+    assert seeds == ["0", "1"] and not any(r.skipped for r in nights)
+    folders = sorted((tmp_path / "out" / cfg.name).iterdir())
+    again = pool_active_learning(cfg, uri=uri, outputs=out, skip_repeats=True)  # seed 0 again
+    assert again.skipped and again.parent_run_id == nights[0].parent_run_id
+    assert sorted((tmp_path / "out" / cfg.name).iterdir()) == folders  # nothing new written
+    assert len(tracker._search("tags.`geoal.role` = 'parent'")) == 2
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
+    assert cli.main(["compare", cfg.name]) == 0
+    out_text = capsys.readouterr().out
+    assert "2 finished runs, the newest config" in out_text and "distinct configs" not in out_text
+    row = next(line for line in out_text.splitlines() if line.startswith("| mf |"))
+    assert [c.strip() for c in row.strip("|").split("|")][1:3] == ["2", "2"]  # runs, lanes
