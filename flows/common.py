@@ -21,7 +21,7 @@ from geoal import report, runs, settings, stop
 from geoal.config import ExperimentConfig
 from geoal.errors import GeoalError, RunError
 from geoal.store import contained, save_figures
-from geoal.tracking import Tracker, check_store, run_url
+from geoal.tracking import Tracker, check_store, experiment_url, run_url
 
 log = logging.getLogger("geoal.flows")
 
@@ -259,6 +259,7 @@ def summarize(tracker: Tracker, run: runs.RunFolder, cfg: ExperimentConfig, head
                              description=headline)
     create_link_artifact(link=url, link_text=f"MLflow parent run {run.parent_run_id}",
                          key=f"{key}-mlflow", description=f"{cfg.name} in the MLflow UI")
+    log.info("open the comparison: %s", experiment_url(tracker.uri, tracker.experiment_id))
 
 
 def artifact_key(name: str) -> str:

@@ -24,8 +24,21 @@ from prefect.cache_policies import NO_CACHE
 from prefect.futures import as_completed
 from prefect.task_runners import ThreadPoolTaskRunner
 
-from flows.common import (RunResult, backfill, end_status, flow_run_name, lane_runner, next_seeds,
-                          open_run, publish, register, repeat_of, running, setup, summarize)
+from flows.common import (
+    RunResult,
+    backfill,
+    end_status,
+    flow_run_name,
+    lane_runner,
+    next_seeds,
+    open_run,
+    publish,
+    register,
+    repeat_of,
+    running,
+    setup,
+    summarize,
+)
 from geoal import report
 from geoal.acquisition import get_strategy
 from geoal.config import ExperimentConfig

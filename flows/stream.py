@@ -24,8 +24,18 @@ from prefect.cache_policies import NO_CACHE
 from prefect.task_runners import ThreadPoolTaskRunner
 
 from flows import human
-from flows.common import (RunResult, backfill, flow_run_name, open_run, publish, register,
-                          repeat_of, running, setup, summarize)
+from flows.common import (
+    RunResult,
+    backfill,
+    flow_run_name,
+    open_run,
+    publish,
+    register,
+    repeat_of,
+    running,
+    setup,
+    summarize,
+)
 from geoal import report
 from geoal.config import ExperimentConfig
 from geoal.experiments import experiment

@@ -194,8 +194,11 @@ def _serve(args: argparse.Namespace) -> int:
     params = {"config": cfg.model_dump(mode="json"), "other_version": "new", "skip_repeats": True}
     if args.seeds_per_run:
         params["seeds_per_run"] = args.seeds_per_run
+    # One run of the deployment at a time (global_limit: a deployment concurrency limit, later
+    # runs wait for the slot): overlapping runs would compete for the cores, and with
+    # --seeds-per-run the second would pick the seeds the first is still running.
     _flow(cfg).serve(name=name, parameters=params, cron=args.cron, interval=args.interval,
-                     print_starting_message=False)
+                     global_limit=1, print_starting_message=False)
     return 0
 
 
@@ -225,8 +228,9 @@ def _compare(args: argparse.Namespace) -> int:
                   "(--all pools them)")
         for i, (digest, rows, differ) in enumerate(groups):
             table = report.across_runs(rows)
-            what = ("the newest config" if i == 0 else "differs from the newest in " +
-                    (", ".join(differ[:6]) + (" …" if len(differ) > 6 else "") if differ else "no setting shown"))
+            shown_ = ", ".join(differ[:6]) + (" …" if len(differ) > 6 else "")
+            what = ("the newest config" if i == 0 else
+                    f"differs from the newest in {shown_ or 'no setting shown'}")
             if args.all:
                 what = differ[0]
             print(f"\n{name} [{digest}]: {rows['parent_run_id'].nunique()} finished runs, {what} "

@@ -85,7 +85,8 @@ def read_demonstration(path: str | Path, x_dim: int) -> Demonstration:
         raise DataError(f"{path}: not a readable .npz ({err.__class__.__name__}); {how}") from None
     obs = arrays.get("observations")
     if obs is None:
-        raise DataError(f"{path}: no array 'observations' (has: {', '.join(sorted(arrays)) or 'none'}); {how}")
+        has = ", ".join(sorted(arrays)) or "none"
+        raise DataError(f"{path}: no array 'observations' (has: {has}); {how}")
     if obs.ndim != 2 or obs.shape[0] < 2 or obs.shape[1] != x_dim or not np.issubdtype(obs.dtype, np.number):
         raise DataError(f"{path}: 'observations' has shape {obs.shape} and dtype {obs.dtype}; "
                         f"expected (F, {x_dim}) numbers with F ≥ 2 frames")

@@ -311,7 +311,8 @@ class Tracker:
         import mlflow.data
         from mlflow.entities import DatasetInput, InputTag
 
-        logged = {(d.dataset.name, d.dataset.digest) for d in self.client.get_run(run_id).inputs.dataset_inputs}
+        inputs_ = self.client.get_run(run_id).inputs.dataset_inputs
+        logged = {(d.dataset.name, d.dataset.digest) for d in inputs_}
         inputs = []
         for name, array in arrays.items():
             with warnings.catch_warnings():  # a file URI fits two of MLflow's source classes alike

@@ -269,11 +269,15 @@ def test_the_prefect_flow_run_is_named_logs_progress_and_publishes_artifacts(flo
     from uuid import UUID
 
     from prefect import get_client
-    from prefect.client.schemas.filters import ArtifactFilter, ArtifactFilterFlowRunId, LogFilter, LogFilterFlowRunId
+    from prefect.client.schemas.filters import (
+        ArtifactFilter,
+        ArtifactFilterFlowRunId,
+        LogFilter,
+        LogFilterFlowRunId,
+    )
+    from prefect.logging.handlers import APILogHandler
 
     from geoal.tracking import run_url
-
-    from prefect.logging.handlers import APILogHandler
 
     cfg, tracker, first, _ = flow_runs
     APILogHandler().flush()  # the log worker sends in batches

@@ -168,8 +168,8 @@ def test_a_person_answers_a_paused_stream_run_through_prefect(tmp_path, monkeypa
     from prefect.settings import PREFECT_API_URL, temporary_settings
 
     from geoal import prefect_api
-    from geoal.stream import pairs
     from geoal.store import RunStore
+    from geoal.stream import pairs
     from geoal.tracking import Tracker
 
     config = demos_config(tmp_path, user_demos(tmp_path / "demos.npz"))

@@ -1,5 +1,6 @@
-"""Scheduled reruns: ``geoal server`` (a real ``prefect server start``) and ``geoal serve`` with a
-short interval produce a completed flow run whose MLflow parent run holds the comparison."""
+"""Scheduled reruns: ``geoal server`` (a real ``prefect server start``) and ``geoal serve
+--seeds-per-run 1`` with a short interval produce completed flow runs, one at a time, each on
+the next seed, whose MLflow parent runs hold the comparison."""
 
 from __future__ import annotations
 
@@ -61,10 +62,12 @@ def test_a_served_deployment_runs_on_its_schedule(tmp_path):
         _wait(lambda: urllib.request.urlopen(api + "/health", timeout=5).read() == b"true", 180,
               "the Prefect server")
         procs.append(subprocess.Popen([sys.executable, "-m", "geoal.cli", "serve", str(config),
-                                       "--interval", "30"], env=env, stdout=subprocess.DEVNULL,
-                                      stderr=subprocess.DEVNULL, start_new_session=True))
+                                       "--interval", "20", "--seeds-per-run", "1"], env=env,
+                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                      start_new_session=True))
         completed = {"flow_runs": {"state": {"type": {"any_": ["COMPLETED"]}}}}
-        runs = _wait(lambda: _post(api + "/flow_runs/filter", completed), 400, "a completed run")
+        runs = _wait(lambda: len(r := _post(api + "/flow_runs/filter", completed)) >= 2 and r,
+                     500, "two completed runs")
         with urllib.request.urlopen(f"{api}/deployments/{runs[0]['deployment_id']}", timeout=10) as r:
             deployment = json.loads(r.read())
     finally:
@@ -76,11 +79,13 @@ def test_a_served_deployment_runs_on_its_schedule(tmp_path):
             except subprocess.TimeoutExpired:
                 os.killpg(p.pid, signal.SIGKILL)
     assert deployment["name"] == "served" and deployment["schedules"]
+    assert (deployment["global_concurrency_limit"] or {}).get("limit") == 1  # one run at a time
     tracker = Tracker("served", uri)
     finished = tracker.client.search_runs(
         [tracker.experiment_id], "tags.`geoal.role` = 'parent' and attributes.status = 'FINISHED'")
-    assert finished, "no finished MLflow parent run"
-    parent = finished[0]
-    assert {"auc_mf", "auc_random"} <= set(parent.data.metrics)
-    children = tracker.children(parent.info.run_id)
-    assert len(children) == 4 and all(c.info.status == "FINISHED" for c in children)
+    assert len(finished) >= 2, "fewer than two finished MLflow parent runs"
+    assert sorted(p.data.tags["seeds"] for p in finished)[:2] == ["0", "1"]  # the next seed each
+    for parent in finished:
+        assert {"auc_mf", "auc_random"} <= set(parent.data.metrics)
+        children = tracker.children(parent.info.run_id)
+        assert len(children) == 2 and all(c.info.status == "FINISHED" for c in children)

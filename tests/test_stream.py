@@ -129,3 +129,34 @@ def test_flow_logs_the_three_figures_per_round(pendulum_run):
             assert data.startswith(b"\x89PNG\r\n\x1a\n") and len(data) > 5000, name
     for name in ("rounds.csv", "trajectories.csv", "demos.npz"):
         assert (folder / name).stat().st_size > 0
+
+
+def test_flow_logs_each_rounds_model_its_data_and_a_description(pendulum_run):
+    """Each round's model is an MLflow model that reconstructs as that round's checkpoint; the
+    initial images, the anchors and the demonstrations are the run's datasets; the parent
+    run's description is the rounds' table with the headline."""
+    import mlflow
+    import mlflow.data
+    import mlflow.pytorch
+    import torch
+
+    from geoal.model import load_model
+    from geoal.tracking import DESCRIPTION
+
+    cfg, tracker, result = pendulum_run
+    mlflow.set_tracking_uri(tracker.uri)
+    x = torch.as_tensor(render(np.array([40.0, 135.0, 250.0])), dtype=torch.float32)
+    for r in range(len(result.tables["rounds"])):
+        loaded = mlflow.pytorch.load_model(tracker.logged_model(result.parent_run_id, f"round-{r}"))
+        ckpt, _ = load_model(f"{result.out}/round-{r}/model.pt")
+        with torch.no_grad():
+            np.testing.assert_array_equal(loaded(x).numpy(), ckpt(x).numpy())
+    run = tracker.client.get_run(result.parent_run_id)
+    digests = {d.dataset.name: d.dataset.digest for d in run.inputs.dataset_inputs}
+    demos = RunStore(result.out).arrays("demos")["observations"]
+    assert digests["demonstrations"] == mlflow.data.from_numpy(demos).digest
+    assert set(digests) == {"initial", "anchors", "demonstrations"}
+    text = run.data.tags[DESCRIPTION]
+    assert text.startswith(f"**{cfg.name}**: {result.headline}") and "A2A3 MF/τ" in text
+    last = result.tables["rounds"][-1]
+    assert result.headline.endswith(f"({int(last['n_demonstrations'])} demonstrations)")

@@ -40,7 +40,8 @@ def load_demos(path: str) -> dict[str, np.ndarray]:
         with np.load(path, allow_pickle=False) as npz:
             arrays = {k: npz[k] for k in npz.files}
     except FileNotFoundError:
-        raise DataError(f"{path}: no such data file; pass an existing .npz with --set data.path=FILE") from None
+        raise DataError(f"{path}: no such data file; pass an existing .npz with "
+                        "--set data.path=FILE") from None
     except Exception as err:  # noqa: BLE001 — unreadable for whatever reason
         raise DataError(f"{path}: not a readable .npz ({err.__class__.__name__}); {how}") from None
     missing = [k for k in ("observations", "demo", "anchors") if k not in arrays]
@@ -52,8 +53,10 @@ def load_demos(path: str) -> dict[str, np.ndarray]:
         raise DataError(f"{path}: 'observations' must be finite numbers of shape (N, D), N ≥ 2; "
                         f"got {x.shape} {x.dtype}")
     if ids.shape != (len(x),) or not np.issubdtype(ids.dtype, np.integer):
-        raise DataError(f"{path}: 'demo' must hold one integer id per frame ({len(x)}); got {ids.shape} {ids.dtype}")
-    if anchors.ndim != 2 or anchors.shape[1] != x.shape[1] or len(anchors) < 2 or not np.isfinite(anchors).all():
+        raise DataError(f"{path}: 'demo' must hold one integer id per frame ({len(x)}); "
+                        f"got {ids.shape} {ids.dtype}")
+    if (anchors.ndim != 2 or anchors.shape[1] != x.shape[1] or len(anchors) < 2
+            or not np.isfinite(anchors).all()):
         raise DataError(f"{path}: 'anchors' must be (A, {x.shape[1]}) finite, A ≥ 2; got {anchors.shape}")
     return {"observations": x.astype(np.float32), "demo": ids.astype(np.int64),
             "anchors": anchors.astype(np.float32)}
