@@ -74,7 +74,7 @@ def ask(request: Request, timeout_hours: float) -> str:
         geoal.stop.Interrupted: the command was stopped while waiting.
     """
     flow_run_id = _flow_run_id()
-    form = DemonstrationInput.with_initial_data(description=describe(request), file="")
+    form = DemonstrationInput.with_initial_data(description=describe(request))  # file required
     timeout = int(timeout_hours * 3600)
     state = Paused(timeout_seconds=timeout, reschedule=False, pause_key=request.key)
     keyset = keyset_from_paused_state(state)

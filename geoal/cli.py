@@ -157,7 +157,12 @@ def _server(args: argparse.Namespace) -> int:
           f"Ctrl-C to stop). In another terminal: geoal serve CONFIG --interval SECONDS")
     cmd = [prefect_api.prefect_command(), "server", "start", "--host", args.host,
            "--port", str(args.port), "--analytics-off"]
-    return subprocess.call(cmd)
+    # The UI finds its API through the server's settings, not the command's --port (measured:
+    # with --port 4333 the UI called 127.0.0.1:4200 and showed "Can't connect to Server API").
+    ui_host = "127.0.0.1" if args.host in ("0.0.0.0", "::") else args.host
+    env = {**os.environ, "PREFECT_SERVER_API_HOST": args.host, "PREFECT_SERVER_API_PORT": str(args.port)}
+    env.setdefault("PREFECT_UI_API_URL", f"http://{ui_host}:{args.port}/api")
+    return subprocess.call(cmd, env=env)
 
 
 def _serve(args: argparse.Namespace) -> int:

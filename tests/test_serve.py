@@ -61,6 +61,8 @@ def test_a_served_deployment_runs_on_its_schedule(tmp_path):
                                       start_new_session=True))
         _wait(lambda: urllib.request.urlopen(api + "/health", timeout=5).read() == b"true", 180,
               "the Prefect server")
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/ui-settings", timeout=10) as r:
+            assert json.loads(r.read())["api_url"] == api  # the UI calls this server's API
         procs.append(subprocess.Popen([sys.executable, "-m", "geoal.cli", "serve", str(config),
                                        "--interval", "20", "--seeds-per-run", "1"], env=env,
                                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
