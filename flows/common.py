@@ -152,9 +152,15 @@ def _tag_flow_run(tracker: Tracker, parent_id: str) -> None:
     demonstrate RUN_ID` finds the flow waiting for a person there."""
     from prefect.runtime import flow_run
 
-    if flow_run.id:
-        tracker.set_tags(parent_id, {"prefect.flow_run_id": flow_run.id,
-                                     "prefect.api_url": os.environ.get("PREFECT_API_URL", "")})
+    if not flow_run.id:
+        return
+    earlier = tracker.client.get_run(parent_id).data.tags.get("prefect.flow_run_id")
+    if earlier and earlier != flow_run.id:  # a flow run killed while it waited for a person
+        from flows.human import retire
+
+        retire(earlier, flow_run.id)
+    tracker.set_tags(parent_id, {"prefect.flow_run_id": flow_run.id,
+                                 "prefect.api_url": os.environ.get("PREFECT_API_URL", "")})
 
 
 def repeat_of(cfg: ExperimentConfig, uri: str | None, outputs: str | None) -> RunResult | None:

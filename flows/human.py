@@ -153,3 +153,23 @@ def answer(flow_run_id: UUID | str, path: str) -> None:
     from prefect.flow_runs import resume_flow_run
 
     resume_flow_run(UUID(str(flow_run_id)), run_input={"file": path})
+
+
+def retire(flow_run_id: UUID | str, by: UUID | str) -> None:
+    """Cancel a flow run left Paused by a process that died while it waited (its API would list
+    it as waiting forever), once flow run ``by`` continues its work. Other states, and a flow
+    run this API does not know, are left alone."""
+    from prefect.exceptions import ObjectNotFound
+    from prefect.states import Cancelled
+
+    with get_client(sync_client=True) as client:
+        try:
+            run = client.read_flow_run(UUID(str(flow_run_id)))
+            if run.state is None or not run.state.is_paused():
+                return
+            client.set_flow_run_state(run.id, Cancelled(message=f"continued by flow run {by}"),
+                                      force=True)
+        except ObjectNotFound:  # made on another API (its database is not this one's)
+            return
+    log.info("flow run %s, killed while it waited, cancelled: flow run %s continues it",
+             flow_run_id, by)

@@ -164,6 +164,7 @@ def test_a_person_answers_a_paused_stream_run_through_prefect(tmp_path, monkeypa
     Prefect's client gets the form back with the reason; `geoal demonstrate` answers; killed
     again once that answer is recorded, the rerun keeps it and asks for the next pair; every
     requested pair answered, the run finishes with the person's frames recorded as given."""
+    from prefect import get_client
     from prefect.flow_runs import resume_flow_run
     from prefect.settings import PREFECT_API_URL, temporary_settings
 
@@ -191,6 +192,8 @@ def test_a_person_answers_a_paused_stream_run_through_prefect(tmp_path, monkeypa
         try:
             flow_run, again = _paused("my-demos", 300, skip_runs=killed)
             assert again.pair == asked.pair and not again.refused  # asked again on rerun
+            with get_client(sync_client=True) as client:  # the dead run's pause is withdrawn
+                assert client.read_flow_run(first_run).state.is_cancelled()
             tracker = Tracker("my-demos", env["MLFLOW_TRACKING_URI"])
             parents = tracker._search("tags.`geoal.role` = 'parent'")
             assert len(parents) == 1  # the rerun continued the killed run
