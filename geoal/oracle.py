@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from geoal.data.dataset import read_arrays
 from geoal.errors import DataError
 
 
@@ -74,15 +75,8 @@ def read_demonstration(path: str | Path, x_dim: int) -> Demonstration:
     Raises:
         DataError: one line naming what is wrong with the file and how to write it.
     """
-    path = Path(path)
     how = "write it with numpy.savez(path, observations=frames) (frames: (F, D) float, F ≥ 2)"
-    if not path.is_file():
-        raise DataError(f"{path}: no such file; {how}")
-    try:
-        with np.load(path, allow_pickle=False) as npz:
-            arrays = {k: npz[k] for k in npz.files}
-    except Exception as err:  # noqa: BLE001 — unreadable for whatever reason
-        raise DataError(f"{path}: not a readable .npz ({err.__class__.__name__}); {how}") from None
+    arrays = read_arrays(path, f"no such file; {how}", how)
     obs = arrays.get("observations")
     if obs is None:
         has = ", ".join(sorted(arrays)) or "none"

@@ -7,8 +7,8 @@ are in `geoal.experiments`.
     geoal.data.panda     the Franka Panda scene in MuJoCo and its scripted demonstrator
 """
 
-from geoal.data.dataset import Dataset, load_npz, npz_columns
+from geoal.data.dataset import Dataset, load_npz, npz_columns, read_arrays
 from geoal.data.toy import make_toy
 from geoal.errors import DataError
 
-__all__ = ["Dataset", "DataError", "make_toy", "load_npz", "npz_columns"]
+__all__ = ["Dataset", "DataError", "make_toy", "load_npz", "npz_columns", "read_arrays"]

@@ -48,6 +48,25 @@ class Dataset:
                    arrays.get("test_region"), arrays.get("pool_region"), names)
 
 
+def read_arrays(path: str | Path, missing: str, how: str) -> dict[str, np.ndarray]:
+    """Every array of an .npz file (no pickles): the one reader of users' files.
+
+    Args:
+        missing: the message's fix when there is no such file.
+        how: how to write a readable file (the message's fix when it cannot be read).
+
+    Raises:
+        DataError: ``<path>: <missing>``, or ``<path>: not a readable .npz file (…); <how>``.
+    """
+    if not Path(path).is_file():
+        raise DataError(f"{path}: {missing}")
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            return {k: npz[k] for k in npz.files}
+    except Exception as err:  # noqa: BLE001 — unreadable for whatever reason
+        raise DataError(f"{path}: not a readable .npz file ({err.__class__.__name__}); {how}") from None
+
+
 def npz_columns(path: str | Path, name: str) -> int | None:
     """The columns D of the (N, D) array ``name`` in an .npz, or None if the file or array cannot
     be read as one (`load_npz` then says why)."""
@@ -70,17 +89,8 @@ def load_npz(path: str | Path, x_dim: int | None = None) -> Dataset:
         DataError: missing or unreadable file, missing array, wrong shape or type, non-finite
             values, mismatched D — one message each, naming the cause and the fix.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise DataError(f"{path}: no such data file; pass an existing .npz with --set data.path=FILE")
-    try:
-        with np.load(path, allow_pickle=False) as npz:
-            arrays = {k: npz[k] for k in npz.files}
-    except Exception as err:  # noqa: BLE001 — unreadable for whatever reason
-        raise DataError(
-            f"{path}: not a readable .npz file ({err.__class__.__name__}); "
-            "write it with numpy.savez(path, train=..., test=..., pool=...)"
-        ) from None
+    arrays = read_arrays(path, "no such data file; pass an existing .npz with --set data.path=FILE",
+                         "write it with numpy.savez(path, train=..., test=..., pool=...)")
     out = {}
     for name in ("train", "test", "pool"):
         if name not in arrays:

@@ -23,7 +23,7 @@ from typing import Literal
 import numpy as np
 
 from geoal.config import DataSection
-from geoal.data import npz_columns
+from geoal.data import npz_columns, read_arrays
 from geoal.errors import ConfigError, DataError
 from geoal.experiments.base import StreamExperiment, check_centres, register
 from geoal.oracle import Demonstration, Oracle
@@ -36,14 +36,8 @@ def load_demos(path: str) -> dict[str, np.ndarray]:
         DataError: one line naming what is wrong and how to write the file.
     """
     how = "write it with numpy.savez(path, observations=X, demo=ids, anchors=A)"
-    try:
-        with np.load(path, allow_pickle=False) as npz:
-            arrays = {k: npz[k] for k in npz.files}
-    except FileNotFoundError:
-        raise DataError(f"{path}: no such data file; pass an existing .npz with "
-                        "--set data.path=FILE") from None
-    except Exception as err:  # noqa: BLE001 — unreadable for whatever reason
-        raise DataError(f"{path}: not a readable .npz ({err.__class__.__name__}); {how}") from None
+    arrays = read_arrays(path, "no such data file; pass an existing .npz with --set data.path=FILE",
+                         how)
     missing = [k for k in ("observations", "demo", "anchors") if k not in arrays]
     if missing:
         raise DataError(f"{path}: missing array '{missing[0]}' (has: {', '.join(sorted(arrays)) or 'none'}); "
