@@ -385,18 +385,20 @@ class ExperimentConfig(Strict):
     def digest(self) -> str:
         """A short, stable hash of what determines the results: the resolved config without
         ``runner`` and ``train.progress_bar`` (for run keys and tags)."""
-        tree = self.model_dump(mode="json", exclude={"runner": True, "train": {"progress_bar"}})
-        blob = json.dumps(tree, sort_keys=True).encode()
-        return hashlib.sha256(blob).hexdigest()[:12]
+        return self._hash({})
 
     def compare_digest(self) -> str:
         """`digest` without ``acquisition.seeds``: runs that differ only in which seeds they ran
         compare like with like (a lane depends on its own seed only), so `geoal compare` pools
         them (a nightly schedule advancing its seeds, `geoal serve --seeds-per-run`)."""
+        return self._hash({"acquisition": {"seeds"}})
+
+    def _hash(self, exclude: dict) -> str:
+        """12 hex digits of the resolved config without ``runner``, ``train.progress_bar`` and
+        ``exclude``."""
         tree = self.model_dump(mode="json", exclude={"runner": True, "train": {"progress_bar"},
-                                                     "acquisition": {"seeds"}})
-        blob = json.dumps(tree, sort_keys=True).encode()
-        return hashlib.sha256(blob).hexdigest()[:12]
+                                                     **exclude})
+        return hashlib.sha256(json.dumps(tree, sort_keys=True).encode()).hexdigest()[:12]
 
 
 _ABSENT = object()
