@@ -5,7 +5,6 @@ runner, and the flows' typed results."""
 from __future__ import annotations
 
 import contextlib
-import json
 import logging
 import os
 from collections.abc import Iterator, Mapping, Sequence
@@ -154,7 +153,7 @@ def _tag_flow_run(tracker: Tracker, parent_id: str) -> None:
 
     if not flow_run.id:
         return
-    earlier = tracker.client.get_run(parent_id).data.tags.get("prefect.flow_run_id")
+    earlier = tracker.tags(parent_id).get("prefect.flow_run_id")
     if earlier and earlier != flow_run.id:  # a flow run killed while it waited for a person
         from flows.human import retire
 
@@ -169,13 +168,13 @@ def repeat_of(cfg: ExperimentConfig, uri: str | None, outputs: str | None) -> Ru
     none. A scheduled run (`geoal serve`) asks, and skips with one log line."""
     tracker_uri = uri or settings.mlflow_tracking_uri()
     root = contained(outputs or settings.OUTPUTS_DIR, cfg.name)
-    folder = runs.repeated(root, runs.run_key(cfg), tracker_uri)
-    if folder is None:
+    found = runs.repeated(root, runs.run_key(cfg), tracker_uri)
+    if found is None:
         return None
-    rec = runs.RunFolder(folder, json.loads((folder / runs.RUN_FILE).read_text()), resumed=False)
+    folder, record = found
     log.info("skipped: run %s (%s) already holds this config's results (same config, data and "
-             "code); a schedule adds evidence with --seeds-per-run N", rec.parent_run_id, folder)
-    return RunResult(rec.parent_run_id, "", str(folder), False, skipped=True)
+             "code); a schedule adds evidence with --seeds-per-run N", record["parent_run_id"], folder)
+    return RunResult(record["parent_run_id"], "", str(folder), False, skipped=True)
 
 
 def next_seeds(cfg: ExperimentConfig, uri: str | None, n: int) -> ExperimentConfig:

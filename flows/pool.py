@@ -97,13 +97,14 @@ def round_zero(config: ExperimentConfig, seed: int, folder: str, data: str, uri:
     store, dataset = RunStore(folder), run_data(data)
     if store.has_fit(0):
         log.info("seed %d round 0: done in an earlier flow run", seed)
+        model, _ = load_model(Path(folder) / "round-0" / "model.pt")
     else:
         fit = fit_round(cfg, dataset, [], seed)
         store.save_fit(0, fit)
         log.info("seed %d round 0: test error %.4g, α %.3g, τ %.3g (%.0f s)", seed,
                  fit.metrics["test_recon_error"], fit.metrics["alpha"], fit.tau,
                  fit.metrics["train_seconds"])
-    model, _ = load_model(Path(folder) / "round-0" / "model.pt")
+        model = fit.model
     Tracker(cfg.name, uri).log_model(run_id, model, f"round0-seed{seed}", dataset.test[:5])
     return folder
 
@@ -227,7 +228,7 @@ def pool_active_learning(config: ExperimentConfig, uri: str | None = None,
         summarize(tracker, run, cfg, headline, table[[c for c in COLUMNS if c in table]])
         registered = ""
         if register_as:
-            best = best_lane(pd.concat([RunStore(out / lane.name).table("rounds") for lane in keys]))
+            best = best_lane(RunStore(out).table("rounds"))  # every lane's, the comparison's
             registered = register(tracker, tracker.logged_model(run.children[best], FINAL_MODEL),
                                   register_as)
     log.info("%s: %s", cfg.name, headline)

@@ -18,7 +18,6 @@ import functools
 import logging
 from pathlib import Path
 
-import pandas as pd
 from prefect import flow, task
 from prefect.cache_policies import NO_CACHE
 from prefect.task_runners import ThreadPoolTaskRunner
@@ -150,7 +149,7 @@ def stream_active_learning(config: ExperimentConfig, uri: str | None = None,
                                              run.parent_run_id, data).result())
         rounds, trajectories = folder.table("rounds"), folder.table("trajectories")
         headline = report.stream_headline(rounds, cfg.stream.rounds)
-        summarize(tracker, run, cfg, headline, _round_table(rounds, trajectories))
+        summarize(tracker, run, cfg, headline, report.stream_table(rounds, trajectories))
         registered = ""
         if register_as:
             last = int(rounds["round"].max())
@@ -164,10 +163,3 @@ def stream_active_learning(config: ExperimentConfig, uri: str | None = None,
     return RunResult(run.parent_run_id, tracker.experiment_id, str(run.path), run.resumed,
                      tables, "trajectories", (*COLUMNS, *extra), headline, registered)
 
-
-def _round_table(rounds: pd.DataFrame, trajectories: pd.DataFrame) -> pd.DataFrame:
-    """Per round: τ, each pair's max MF / τ, the demonstrations so far and what it requested."""
-    wide = trajectories.pivot(index="round", columns="pair", values="max_mf_over_tau")
-    wide.columns = [f"{p} MF/τ" for p in wide.columns]
-    cols = ["round", "tau", "n_demonstrations", "requested"]
-    return rounds[[c for c in cols if c in rounds]].merge(wide.reset_index(), on="round")

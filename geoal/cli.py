@@ -210,11 +210,11 @@ def _serve(args: argparse.Namespace) -> int:
 def _compare(args: argparse.Namespace) -> int:
     import pandas as pd
 
-    from geoal.tracking import Tracker, experiment_names
+    from geoal.tracking import Tracker, experiments
 
     uri = settings.mlflow_tracking_uri()
     check_store(uri)
-    existing = experiment_names(uri)
+    existing = experiments(uri)
     names = [args.experiment] if args.experiment else existing
     shown = 0
     cols = ["strategy", "runs", "lanes", "final_mean", "final_std", "auc_mean", "auc_std",
@@ -227,17 +227,18 @@ def _compare(args: argparse.Namespace) -> int:
             continue
         groups = report.config_groups(rounds, tracker.parent_params())
         if args.all:  # pooled on request: configs that differ are averaged together
-            groups = [("all configs", rounds, [f"{len(groups)} configs pooled (--all)"])]
-        elif len(groups) > 1:
-            print(f"\n{name}: {len(groups)} distinct configs, one table each, newest first "
-                  "(--all pools them)")
-        for i, (digest, rows, differ) in enumerate(groups):
+            tables = [("all configs", rounds, f"{len(groups)} configs pooled (--all)")]
+        else:
+            if len(groups) > 1:
+                print(f"\n{name}: {len(groups)} distinct configs, one table each, newest first "
+                      "(--all pools them)")
+            tables = []
+            for i, (digest, rows, differ) in enumerate(groups):
+                listed = ", ".join(differ[:6]) + (" …" if len(differ) > 6 else "")
+                tables.append((digest, rows, "the newest config" if i == 0 else
+                               f"differs from the newest in {listed or 'no setting shown'}"))
+        for digest, rows, what in tables:
             table = report.across_runs(rows)
-            shown_ = ", ".join(differ[:6]) + (" …" if len(differ) > 6 else "")
-            what = ("the newest config" if i == 0 else
-                    f"differs from the newest in {shown_ or 'no setting shown'}")
-            if args.all:
-                what = differ[0]
             print(f"\n{name} [{digest}]: {rows['parent_run_id'].nunique()} finished runs, {what} "
                   "(final error; AUC = mean test reconstruction error over rounds; ratios to "
                   "random paired by run and seed; a lane run twice counted once)\n")
@@ -255,17 +256,13 @@ def _flow_run_of(run_id: str) -> tuple[str, str]:
     flow run id given directly."""
     if "-" in run_id:  # a Prefect flow run id (a UUID); MLflow run ids are 32 hex digits
         return run_id, os.environ.get("PREFECT_API_URL") or prefect_api.DEFAULT_PREFECT_API
-    from mlflow.exceptions import MlflowException
-
-    from geoal.tracking import client
+    from geoal.tracking import run_tags
 
     uri = settings.mlflow_tracking_uri()
     check_store(uri)
-    try:
-        tags = client(uri).get_run(run_id).data.tags
-    except MlflowException:
+    if (tags := run_tags(uri, run_id)) is None:
         raise ConfigError(f"demonstrate: no MLflow run {run_id} in {uri}; give the parent run id "
-                          "`geoal run` printed (or the Prefect flow run id)") from None
+                          "`geoal run` printed (or the Prefect flow run id)")
     if "prefect.flow_run_id" not in tags:
         raise ConfigError(f"demonstrate: run {run_id} has no Prefect flow run (tag "
                           "prefect.flow_run_id); give the parent run id of a stream run")
@@ -308,15 +305,13 @@ def _demonstrate(args: argparse.Namespace) -> int:
 
 
 def _ui(args: argparse.Namespace) -> int:
-    from geoal.tracking import UI_PORT, client, experiment_url
+    from geoal.tracking import experiment_url, experiments
 
     uri = settings.mlflow_tracking_uri()
     print(f"MLflow UI for {uri} on http://127.0.0.1:{args.port} (Ctrl-C to stop)")
     if uri.startswith("sqlite:///") and Path(uri.removeprefix("sqlite:///")).exists():
-        for e in client(uri).search_experiments():
-            if e.name != "Default":  # each experiment's runs in the model-training view
-                link = experiment_url(uri, e.experiment_id).replace(f":{UI_PORT}/", f":{args.port}/")
-                print(f"  {e.name}: {link}")
+        for name, eid in experiments(uri).items():  # each one's runs, model-training view
+            print(f"  {name}: {experiment_url(uri, eid, args.port)}")
     cmd = [sys.executable, "-m", "mlflow", "ui", "--backend-store-uri", uri,
            "--host", "127.0.0.1", "--port", str(args.port)]
     if uri.startswith("sqlite:///") and "MLFLOW_TRACKING_URI" not in os.environ:

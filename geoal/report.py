@@ -167,6 +167,15 @@ def config_groups(rounds: pd.DataFrame, params: dict[str, dict[str, str]]
     return out
 
 
+def stream_table(rounds: pd.DataFrame, trajectories: pd.DataFrame) -> pd.DataFrame:
+    """A stream run per round: τ, each pair's max MF / τ, the demonstrations so far and what
+    the round requested (rounds.csv and trajectories.csv of `geoal.stream`)."""
+    wide = trajectories.pivot(index="round", columns="pair", values="max_mf_over_tau")
+    wide.columns = [f"{p} MF/τ" for p in wide.columns]
+    cols = ["round", "tau", "n_demonstrations", "requested"]
+    return rounds[[c for c in cols if c in rounds]].merge(wide.reset_index(), on="round")
+
+
 def comparison_metrics(table: pd.DataFrame) -> dict[str, float]:
     """The comparison as scalar metrics of the parent run: ``final_error_<s>``, ``auc_<s>`` and,
     with a random baseline, ``auc_ratio_random_<s>`` and ``final_ratio_random_<s>``."""

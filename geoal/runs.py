@@ -133,28 +133,26 @@ def _record(folder: Path) -> dict | None:
         return None
 
 
-def unfinished(root: Path, key: str, uri: str) -> list[Path]:
-    """Folders under ``root`` with this key and store that are not finished, newest first."""
+def _of_key(root: Path, key: str, uri: str) -> list[tuple[Path, dict]]:
+    """(folder, run.json) of every run under ``root`` with this key and store, newest first."""
     if not root.is_dir():
         return []
-    found = []
-    for folder in root.iterdir():
-        rec = _record(folder) if folder.is_dir() else None
-        if rec and rec.get("key") == key and rec.get("uri") == uri and rec.get("status") != "finished":
-            found.append(folder)
-    return sorted(found, key=lambda p: (p / RUN_FILE).stat().st_mtime, reverse=True)
+    found = [(f, rec) for f in root.iterdir() if f.is_dir() and (rec := _record(f))
+             and rec.get("key") == key and rec.get("uri") == uri]
+    return sorted(found, key=lambda fr: (fr[0] / RUN_FILE).stat().st_mtime, reverse=True)
 
 
-def repeated(root: Path, key: str, uri: str) -> Path | None:
-    """The newest finished run folder with this key and store made by this code: a new run of
-    the same config would repeat it bit for bit (a scheduled run skips it, `geoal serve`)."""
-    if not root.is_dir():
-        return None
+def unfinished(root: Path, key: str, uri: str) -> list[Path]:
+    """Folders under ``root`` with this key and store that are not finished, newest first."""
+    return [f for f, rec in _of_key(root, key, uri) if rec.get("status") != "finished"]
+
+
+def repeated(root: Path, key: str, uri: str) -> tuple[Path, dict] | None:
+    """(folder, run.json) of the newest finished run with this key and store made by this code:
+    a new run of the same config would repeat it bit for bit (a scheduled run skips it)."""
     here = code_version()
-    found = [f for f in root.iterdir() if f.is_dir() and (rec := _record(f)) and
-             rec.get("key") == key and rec.get("uri") == uri and rec.get("status") == "finished"
-             and same_code(rec.get("code"), here)]
-    return max(found, key=lambda p: (p / RUN_FILE).stat().st_mtime, default=None)
+    return next(((f, rec) for f, rec in _of_key(root, key, uri)
+                 if rec.get("status") == "finished" and same_code(rec.get("code"), here)), None)
 
 
 CODE = ("geoal", "flows")

@@ -144,9 +144,20 @@ def client(uri: str) -> MlflowClient:
         return MlflowClient(tracking_uri=uri)  # opens (creates, migrates) the store now
 
 
-def experiment_names(uri: str) -> list[str]:
-    """The experiments of a store (MLflow's empty "Default" left out), without creating any."""
-    return [e.name for e in client(uri).search_experiments() if e.name != "Default"]
+def experiments(uri: str) -> dict[str, str]:
+    """The experiments of a store, name → id (MLflow's empty "Default" left out), without
+    creating any."""
+    return {e.name: e.experiment_id for e in client(uri).search_experiments() if e.name != "Default"}
+
+
+def run_tags(uri: str, run_id: str) -> dict[str, str] | None:
+    """The tags of a run in any experiment of the store; None if the store has no such run."""
+    try:
+        return dict(client(uri).get_run(run_id).data.tags)
+    except MlflowException as err:
+        if _unreachable(err):
+            raise
+        return None
 
 
 def artifact_root(uri: str) -> str | None:
@@ -161,18 +172,19 @@ def artifact_root(uri: str) -> str | None:
     return (db.parent / "artifacts").as_uri()
 
 
-def ui_base(uri: str) -> str:
+def ui_base(uri: str, port: int = UI_PORT) -> str:
     """Where the MLflow UI of a store answers: a tracking server serves its own; a local store's
-    is `geoal ui` on `UI_PORT`."""
+    is `geoal ui` on ``port``."""
     if urlparse(uri).scheme in ("http", "https"):
         return uri.rstrip("/")
-    return f"http://127.0.0.1:{UI_PORT}"
+    return f"http://127.0.0.1:{port}"
 
 
-def experiment_url(uri: str, experiment_id: str) -> str:
+def experiment_url(uri: str, experiment_id: str, port: int = UI_PORT) -> str:
     """The UI page of an experiment's runs, in the model-training view (MLflow 3's UI honours
-    ``workflowType`` on the experiment's route)."""
-    return f"{ui_base(uri)}/#/experiments/{experiment_id}/runs?workflowType=machine_learning"
+    ``workflowType`` on the experiment's route); ``port``: a local store's `geoal ui`."""
+    return (f"{ui_base(uri, port)}/#/experiments/{experiment_id}/runs"
+            "?workflowType=machine_learning")
 
 
 def run_url(uri: str, experiment_id: str, run_id: str) -> str:
@@ -284,6 +296,11 @@ class Tracker:
     def log_file(self, run_id: str, path: str | Path, folder: str | None = None) -> None:
         """A local file as an artifact (under ``folder``)."""
         self.client.log_artifact(run_id, str(path), folder)
+
+    @_retry
+    def tags(self, run_id: str) -> dict[str, str]:
+        """A run's tags."""
+        return dict(self.client.get_run(run_id).data.tags)
 
     @_retry
     def set_tags(self, run_id: str, tags: Mapping[str, str]) -> None:
