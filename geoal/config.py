@@ -179,6 +179,13 @@ class TrainConfig(Strict):
     """Retrainings from a derived seed when a training fails (see failure_mse_ratio)."""
     failure_mse_ratio: PositiveFloat = 0.5
     """A training whose reconstruction MSE exceeds this fraction of the data variance failed."""
+    precision: Literal["auto", "32-true", "bf16-mixed"] = "auto"
+    """Lightning precision of the training steps. ``bf16-mixed``: the hidden layers' matmuls in
+    bfloat16, the heads, RBF precision and log-densities in float32 (`geoal.model.networks.
+    full_precision`); ≈ 1.5× faster per step on a CPU with AMX (measured in
+    benchmarks/bench_pool_flow.py, with the comparison's conclusions checked against float32
+    in the README). ``auto``: bf16-mixed where the hardware multiplies bf16 natively, else
+    ``32-true``. The geometry (metric, MF, geodesics, α, τ) is always float32 / float64."""
     progress_bar: bool | None = None
     """Show Lightning's progress bar while training (None: when stderr is a terminal and
     ``CI`` is not ``true``; off on Dask workers, whose bars would interleave)."""
@@ -345,6 +352,9 @@ class ExperimentConfig(Strict):
     """Pool-based active learning (used by pool experiments: toy, npz)."""
     stream: StreamConfig = StreamConfig()
     """Stream-based active learning (used by stream experiments: pendulum, panda)."""
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    """Where the IWAE trains: ``auto`` — CUDA when torch sees a GPU, else the CPU. The trained
+    model comes back to the CPU for calibration, acquisition and geodesics."""
     torch_threads: PositiveInt | None = None
     """torch intra-op threads, set once at the entry point (None: torch's default). Training
     numerics depend on it; results are deterministic per thread count."""

@@ -37,7 +37,7 @@ import torch
 from geoal import stop
 from geoal.config import ExperimentConfig, StreamConfig
 from geoal.fit import Fit, fit
-from geoal.geometry import Geodesic, GeodesicOptions, geodesic, resample
+from geoal.geometry import Geodesic, GeodesicOptions, LatentGraph, geodesic, resample
 from geoal.oracle import Demonstration, Oracle
 from geoal.seeding import derive_seed
 from geoal.store import RunStore, write_npz
@@ -135,11 +135,14 @@ def trajectories(fit_: Fit, oracle: Oracle, cfg: StreamConfig,
     opts = GeodesicOptions(graph=cfg.geodesic_graph, edge_subdivisions=cfg.geodesic_subdivisions)
     step = -(-len(fit_.latents) // cfg.geodesic_graph_latents)  # ceil: at most that many
     graph_latents = fit_.latents[::step]
+    graph = None  # one latent graph for the round's pairs: its edges are weighed once
+    if cfg.geodesic_method.startswith("graph"):
+        graph = LatentGraph.build(model.embedding, graph_latents, opts, ends=anchors)
     out = []
     for pair in pairs(len(anchors), cfg.cyclic):
-        stop.check()  # a geodesic takes seconds (the pendulum's ≈ 12 s)
+        stop.check()  # a geodesic takes up to seconds
         g = geodesic(model.embedding, anchors[pair.i], anchors[pair.j], method=cfg.geodesic_method,
-                     n_points=cfg.geodesic_points, latents=graph_latents, options=opts)
+                     n_points=cfg.geodesic_points, latents=graph_latents, options=opts, graph=graph)
         points = resample(g.points, cfg.frames)  # (F, d), equal latent arc length
         with torch.no_grad():
             frames = model.decoder_mean(points).numpy()  # (F, D)

@@ -217,3 +217,33 @@ def test_grid_and_knn_graph_joins_disconnected_islands():
                    options=GeodesicOptions(graph="grid+knn", knn=3))
     expected = float(linear((right[0] - left[0]).unsqueeze(0)).norm())
     assert geo.length == pytest.approx(expected, rel=1e-4)
+
+
+@pytest.mark.parametrize(("decoder", "activation", "distance", "variance"), [
+    ("mlp", "softplus", "squared", "rbf"),
+    ("residual", "sigmoid", "norm", "rbf"),
+    ("mlp", "identity", "squared", "global"),
+])
+def test_the_embeddings_forward_mode_jacobian_equals_jacfwd(decoder, activation, distance, variance):
+    """`IWAE.embedding.jacobian` (hand-written forward mode, the RBF head in closed form) is the
+    exact Jacobian: equal to torch.func.jacfwd of the same map to 1e-10 in float64, away from the
+    centres and at one, for both decoders, every output activation and both RBF distances."""
+    from geoal.config import ModelConfig
+    from geoal.model import IWAE
+
+    torch.manual_seed(0)
+    model = IWAE(ModelConfig(x_dim=7, decoder=decoder, decoder_hidden=24, decoder_layers=3,
+                             mean_activation=activation, rbf_distance=distance, n_centres=5))
+    model = model.double()
+    with torch.no_grad():
+        model.rbf.centres.normal_()
+        model.rbf.raw_weight.normal_()
+        for p in model.decoder_mean.parameters():
+            p.normal_(0, 0.5)  # residual blocks start at zero: make their branch count
+    model.variance = variance
+    z = torch.cat([torch.randn(30, 2, dtype=torch.float64), model.rbf.centres[:1]])
+    exact = model.embedding.jacobian(z)  # (B, 2D, d)
+    reference = jacobian(lambda t: model.embedding(t), z)  # a plain callable: jacfwd under vmap
+    assert exact.shape == (31, 14, 2)
+    assert float(exact[:, 7:].abs().max()) > (0 if variance == "rbf" else -1)
+    torch.testing.assert_close(exact, reference, rtol=0, atol=1e-10)

@@ -70,8 +70,8 @@ def test_corrupt_model_file_is_a_clear_error(tmp_path):
 
 
 def test_the_progress_bar_counts_a_phases_steps_and_follows_ci(toy_data, capsys, monkeypatch):
-    """Lightning's bar runs over the optimiser steps of each phase (not restarting every epoch
-    of the few-batch loader); auto mode shows it only in a terminal without CI=true."""
+    """The bar runs over the optimiser steps of each phase (not restarting every epoch of the
+    few-batch data); auto mode shows it only in a terminal without CI=true."""
     from geoal.model.training import show_progress
 
     x = torch.as_tensor(toy_data.train[:600])  # 4 batches per epoch

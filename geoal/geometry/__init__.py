@@ -5,10 +5,12 @@ Imports torch only (and scipy for the graph solver). Public API (stable names, s
     log_mf_grid                                                               (metric.py)
     curve_length, curve_energy, resample                                      (curve.py)
     geodesic, Geodesic, GeodesicOptions, GeodesicError                        (geodesic.py)
+    LatentGraph                                                               (graph.py)
 """
 
 from geoal.geometry.curve import curve_energy, curve_length, resample, straight_line
 from geoal.geometry.geodesic import Geodesic, GeodesicError, GeodesicOptions, geodesic
+from geoal.geometry.graph import LatentGraph
 from geoal.geometry.metric import (
     half_logdet_of_jacobian,
     jacobian,
@@ -33,4 +35,5 @@ __all__ = [
     "Geodesic",
     "GeodesicOptions",
     "GeodesicError",
+    "LatentGraph",
 ]

@@ -23,15 +23,12 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 
-import numpy as np
 import torch
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import dijkstra
-from scipy.spatial import cKDTree
 from torch import nn
 
 from geoal.errors import GeodesicError
 from geoal.geometry.curve import curve_energy, resample, segment_lengths, straight_line
+from geoal.geometry.graph import LatentGraph
 from geoal.geometry.metric import METRIC_EPS, Map, log_magnification_factor
 
 METHODS = ("graph+discrete", "discrete", "nn", "graph")
@@ -48,8 +45,11 @@ class GeodesicOptions:
     """L-BFGS iterations of ``discrete`` (in total)."""
     checkpoint_every: int = 10
     """Iterations between energy checkpoints (``discrete``) / ×10 steps (``nn``)."""
-    tol: float = 1e-9
-    """Stop ``discrete`` when a checkpoint improves the energy by less than this fraction."""
+    tol: float = 1e-4
+    """A checkpoint of ``discrete`` counts as shorter when it shortens the dense length by at
+    least this fraction."""
+    patience: int = 5
+    """Stop ``discrete`` after this many checkpoints in a row that were not shorter."""
     nn_steps: int = 1500
     """Adam steps of ``nn``."""
     nn_lr: float = 1e-2
@@ -60,7 +60,7 @@ class GeodesicOptions:
     """Seed of g_θ's initialisation in ``nn`` (the caller's global RNG is left untouched)."""
     graph: str = "grid"
     """Latent graph of ``graph``: ``grid`` (a box around the ends and the latents), ``knn``
-    (the given latents) or ``grid+knn`` (both, see `_graph`)."""
+    (the given latents) or ``grid+knn`` (both, see `geoal.geometry.graph.LatentGraph.build`)."""
     grid_size: int = 48
     """Grid nodes per axis."""
     grid_pad: float = 0.25
@@ -131,38 +131,48 @@ def _dense_length(f: Map, points: torch.Tensor, opts: GeodesicOptions) -> float:
 
 
 def _discrete(f: Map, start: torch.Tensor, opts: GeodesicOptions):
-    """L-BFGS on the interior points; returns the lowest-energy curve and the trace."""
+    """L-BFGS on the interior points, from ``start``.
+
+    Every ``checkpoint_every`` iterations the curve's dense length (the length `geodesic`
+    reports) is measured; the curve with the shortest one is kept, and the solver stops after
+    ``patience`` checkpoints in a row that did not shorten it by ``tol``. Lowering the energy of
+    T points further can cut corners between them through high-MF regions and lengthen the dense
+    curve: on the pendulum's round-0 model, 300 iterations took A2→A3 from 42.6 to 82 while its
+    shortest checkpoint, the third, was 42.2 (`benchmarks/bench_decision.py`).
+
+    Returns:
+        The kept curve (T, d), the iterations run, and the energy at each checkpoint.
+    """
     z0, z1 = start[:1].detach(), start[-1:].detach()
     inner = start[1:-1].detach().clone().requires_grad_(True)  # (T-2, d)
     opt = torch.optim.LBFGS(
         [inner], lr=1.0, max_iter=opts.checkpoint_every, line_search_fn="strong_wolfe"
     )
 
-    def energy() -> torch.Tensor:
-        return curve_energy(f, torch.cat([z0, inner, z1]))
+    def curve() -> torch.Tensor:
+        return torch.cat([z0, inner, z1])
 
     def closure() -> torch.Tensor:
         opt.zero_grad()
-        e = energy()
+        e = curve_energy(f, curve())
         e.backward()
         return e
 
     with torch.no_grad():
-        trace = [float(energy())]
-    best, best_e, iters = inner.detach().clone(), trace[0], 0
+        trace = [float(curve_energy(f, curve()))]
+    best, best_len, iters, waited = inner.detach().clone(), _dense_length(f, start, opts), 0, 0
     for _ in range(max(opts.max_iter // opts.checkpoint_every, 1)):
         opt.step(closure)
         iters += opts.checkpoint_every
         with torch.no_grad():
-            e = float(energy())
-        trace.append(e)
-        if e < best_e:
-            improvement = (best_e - e) / max(abs(best_e), 1e-300)
-            best, best_e = inner.detach().clone(), e
-            if improvement < opts.tol:
-                break
+            trace.append(float(curve_energy(f, curve())))
+        length = _dense_length(f, curve(), opts)
+        if length < best_len * (1 - opts.tol):
+            best, best_len, waited = inner.detach().clone(), length, 0
         else:
-            break
+            waited += 1
+            if waited >= opts.patience:
+                break
     return torch.cat([z0, best, z1]), iters, trace
 
 
@@ -208,118 +218,6 @@ def _nn(f: Map, z0: torch.Tensor, z1: torch.Tensor, n_points: int, opts: Geodesi
     return best, opts.nn_steps, trace
 
 
-def _edge_weights(
-    f: Map, nodes: torch.Tensor, src: torch.Tensor, dst: torch.Tensor, m: int
-) -> np.ndarray:
-    """Length under f of the straight edges nodes[src] → nodes[dst], as m chords: (E,).
-
-    f is evaluated once per node and once per interior subdivision point of each edge.
-    """
-    with torch.no_grad():
-        y_nodes = torch.cat([f(c) for c in nodes.split(16384)])  # (N, D)
-        a, b = nodes[src], nodes[dst]
-        if m > 1:
-            s = torch.linspace(0, 1, m + 1, dtype=nodes.dtype)[1:-1].view(1, -1, 1)
-            inner = (a.unsqueeze(1) + s * (b - a).unsqueeze(1)).reshape(-1, nodes.shape[-1])
-            y_inner = torch.cat([f(c) for c in inner.split(16384)]).view(len(a), m - 1, -1)
-            y = torch.cat([y_nodes[src].unsqueeze(1), y_inner, y_nodes[dst].unsqueeze(1)], 1)
-        else:
-            y = torch.stack([y_nodes[src], y_nodes[dst]], 1)  # (E, 2, D)
-    return (y[:, 1:] - y[:, :-1]).norm(dim=-1).sum(-1).double().numpy()
-
-
-def _grid(
-    z0: torch.Tensor, z1: torch.Tensor, latents: torch.Tensor | None, opts: GeodesicOptions
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, float]:
-    """A 2-D grid over the ends and latents with an 8 + 8-neighbour stencil.
-
-    Returns:
-        nodes (n², 2), edge sources (E,), edge targets (E,), cell size.
-    """
-    ends = torch.stack([z0, z1])  # (2, d)
-    box = ends if latents is None else torch.cat([ends, latents.to(z0.dtype)])
-    lo, hi = box.min(0).values, box.max(0).values
-    pad = opts.grid_pad * float((hi - lo).max().clamp(min=1e-6))
-    if z0.shape[0] != 2:
-        raise GeodesicError("the grid graph is 2-D; use graph='knn' for other latent dimensions")
-    n = opts.grid_size
-    axes = [torch.linspace(float(lo[i]) - pad, float(hi[i]) + pad, n, dtype=z0.dtype) for i in range(2)]
-    gi, gj = torch.meshgrid(torch.arange(n), torch.arange(n), indexing="ij")
-    nodes = torch.stack([axes[0][gi.flatten()], axes[1][gj.flatten()]], 1)  # (n², 2)
-    src, dst = [], []
-    for di, dj in [(1, 0), (0, 1), (1, 1), (1, -1), (1, 2), (2, 1), (1, -2), (2, -1)]:
-        ok = (gi + di < n) & (gj + dj >= 0) & (gj + dj < n)
-        a = (gi * n + gj)[ok]
-        src.append(a)
-        dst.append(a + di * n + dj)
-    cell = float(max(axes[0][1] - axes[0][0], axes[1][1] - axes[1][0]))
-    return nodes, torch.cat(src), torch.cat(dst), cell
-
-
-def _knn_edges(nodes: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Each node to its k nearest other nodes (a k-d tree, so N need not fit N² memory)."""
-    k = min(k, len(nodes) - 1)
-    _, nbr = cKDTree(nodes.double().numpy()).query(nodes.double().numpy(), k=k + 1)
-    nbr = torch.as_tensor(nbr[:, 1:], dtype=torch.long)  # (N, k), self dropped
-    return torch.arange(len(nodes)).repeat_interleave(k), nbr.flatten()
-
-
-def _graph(
-    f: Map, z0: torch.Tensor, z1: torch.Tensor, latents: torch.Tensor | None, opts: GeodesicOptions
-) -> torch.Tensor:
-    """Dijkstra on a grid, k-NN or grid ∪ k-NN latent graph; returns the path's nodes (P, d).
-
-    ``grid+knn``: the grid's nodes and stencil edges plus k-NN edges over the grid nodes and the
-    latents together — the latents let the path follow thin data manifolds that the grid cuts
-    across, and the grid keeps data islands connected through the empty space between them.
-    """
-    ends = torch.stack([z0, z1])  # (2, d)
-    attach_radius, attach_k = None, None
-    if opts.graph in ("grid", "grid+knn"):
-        nodes, src, dst, cell = _grid(z0, z1, latents, opts)
-        attach_radius = 1.5 * cell
-        if opts.graph == "grid+knn":
-            if latents is None or len(latents) < 2:
-                raise GeodesicError("graph='grid+knn' needs latents=(N, d) training latents")
-            nodes = torch.cat([nodes, latents.to(z0.dtype)])
-            ks, kd = _knn_edges(nodes, opts.knn)
-            src, dst = torch.cat([src, ks]), torch.cat([dst, kd])
-            attach_radius, attach_k = None, opts.knn
-    elif opts.graph == "knn":
-        if latents is None or len(latents) < 2:
-            raise GeodesicError("graph='knn' needs latents: pass latents=(N, d) training latents")
-        nodes = latents.to(z0.dtype)
-        src, dst = _knn_edges(nodes, opts.knn)
-        attach_k = min(opts.knn, len(nodes) - 1)
-    else:
-        raise GeodesicError(f"unknown graph {opts.graph!r}: use 'grid', 'knn' or 'grid+knn'")
-    N = len(nodes)
-    # attach z0 (node N) and z1 (node N + 1) to the graph
-    for e, z in enumerate((z0, z1)):
-        d = (nodes - z).norm(dim=1)
-        if attach_k is None:
-            near = (d <= attach_radius).nonzero().flatten()
-        else:
-            near = d.topk(attach_k, largest=False).indices
-        src = torch.cat([src, torch.full_like(near, N + e)])
-        dst = torch.cat([dst, near])
-    allnodes = torch.cat([nodes, ends])
-    w = _edge_weights(f, allnodes, src, dst, opts.edge_subdivisions)
-    w = np.maximum(w, 1e-300)  # scipy drops explicit zeros
-    graph = coo_matrix((w, (src.numpy(), dst.numpy())), shape=(N + 2, N + 2)).tocsr()
-    dist, pred = dijkstra(graph, directed=False, indices=N, return_predecessors=True)
-    if not np.isfinite(dist[N + 1]):
-        raise GeodesicError(
-            f"start and end are not connected in the {opts.graph} graph "
-            f"({N} nodes{'' if attach_k is None else f', k = {attach_k}'}): "
-            "raise GeodesicOptions.knn, or use graph='grid'"
-        )
-    path = [N + 1]
-    while path[-1] != N:
-        path.append(int(pred[path[-1]]))
-    return allnodes[torch.as_tensor(path[::-1])]
-
-
 # ---------------------------------------------------------------------------- entry point
 
 
@@ -331,6 +229,7 @@ def geodesic(
     n_points: int = 32,
     latents: torch.Tensor | None = None,
     options: GeodesicOptions | None = None,
+    graph: LatentGraph | None = None,
 ) -> Geodesic:
     """Shortest curve from z0 to z1 under the pull-back metric of f.
 
@@ -341,6 +240,8 @@ def geodesic(
         n_points: T, points of the returned curve (and of the energy being minimised).
         latents: (N, d) training latents: they set the grid's box, or are the k-NN graph.
         options: solver settings.
+        graph: a `LatentGraph` of f built before (shared by the pairs of a round); None builds
+            one for this pair (its box covering z0, z1 and ``latents``).
 
     Returns:
         The `Geodesic` (points, length, energy, MF along the curve, timing).
@@ -359,7 +260,9 @@ def geodesic(
     line_length = _dense_length(f, line, opts)
     start, start_length = line, line_length
     if method.startswith("graph"):
-        path = resample(_graph(f, z0, z1, latents, opts), n_points, f=f)
+        if graph is None:
+            graph = LatentGraph.build(f, latents, opts, ends=torch.stack([z0, z1]))
+        path = resample(graph.path(z0, z1), n_points, f=f)
         path_length = _dense_length(f, path, opts)
         if path_length < line_length:
             start, start_length = path, path_length

@@ -25,8 +25,10 @@ METRIC_EPS = 1e-12
 def jacobian(f: Map, z: torch.Tensor, chunk_size: int | None = None) -> torch.Tensor:
     """Exact, batched Jacobian of a row-wise map.
 
-    Forward mode (``jacfwd``) under ``vmap``: d tangent passes, the right choice for d ≪ D
-    (here d = 2, D up to 512); reverse mode is used when d > D.
+    A map with a ``jacobian`` method of its own (z (B, d) → (B, D, d), e.g. `geoal.model.
+    Embedding`: hand-written forward mode) is asked for it. Otherwise forward mode (``jacfwd``)
+    under ``vmap``: d tangent passes, the right choice for d ≪ D (here d = 2, D up to 512);
+    reverse mode is used when d > D.
 
     Args:
         f: (B, d) → (B, D), each output row depending only on its input row.
@@ -38,6 +40,10 @@ def jacobian(f: Map, z: torch.Tensor, chunk_size: int | None = None) -> torch.Te
     """
     if z.dim() != 2:
         raise ValueError(f"jacobian expects z of shape (B, d), got {tuple(z.shape)}")
+    exact = getattr(f, "jacobian", None)  # a map that knows its Jacobian (IWAE.embedding)
+    if exact is not None:
+        parts = z.split(chunk_size) if chunk_size else (z,)
+        return torch.cat([exact(part) for part in parts]) if len(z) else exact(z)
 
     def single(zz: torch.Tensor) -> torch.Tensor:  # (d,) → (D,)
         return f(zz.unsqueeze(0)).squeeze(0)
@@ -59,11 +65,14 @@ def metric_tensor(
         f: (B, d) → (B, D) map; for an IWAE, ``model.embedding`` gives J_μᵀJ_μ + J_σᵀJ_σ.
         z: (B, d) points.
         chunk_size: see `jacobian`.
-        float64: form JᵀJ in float64 (squaring a float32 Jacobian loses half its digits).
+        float64: form JᵀJ in float64 (squaring a float32 Jacobian loses half its digits); a map
+            with its own ``jacobian`` computes J itself in float64.
 
     Returns:
         (B, d, d) symmetric positive semi-definite.
     """
+    if float64 and hasattr(f, "jacobian"):  # an exact Jacobian is computed in float64 itself
+        z = z.double()
     J = jacobian(f, z, chunk_size)  # (B, D, d)
     if float64:
         J = J.double()

@@ -23,7 +23,6 @@ import torch
 
 from geoal.config import CalibrationConfig
 from geoal.errors import CalibrationError
-from geoal.geometry import jacobian
 from geoal.model.iwae import IWAE
 
 
@@ -48,8 +47,9 @@ class AlphaCalibration:
 
 
 @torch.no_grad()
-def _max_jac_norm(f, z: torch.Tensor) -> float:
-    return float(torch.linalg.matrix_norm(jacobian(f, z, chunk_size=4096)).max())  # Frobenius
+def _max_jac_norm(jac, z: torch.Tensor) -> float:
+    """max over z of ‖J(z)‖_F for ``jac``: (B, d) → (B, D, d), in chunks of 4096 points."""
+    return max(float(torch.linalg.matrix_norm(jac(part)).max()) for part in z.split(4096))
 
 
 def calibrate_alpha(model: IWAE, z_train: torch.Tensor, cfg: CalibrationConfig) -> AlphaCalibration:
@@ -74,11 +74,13 @@ def calibrate_alpha(model: IWAE, z_train: torch.Tensor, cfg: CalibrationConfig) 
     work = copy.deepcopy(model)
     rbf = work.rbf
     alpha_trained = float(rbf.alpha)
-    target = _max_jac_norm(work.decoder_mean, z_train)
+    with torch.no_grad():  # exact Jacobians: forward mode (J_μ), closed form (J_σ)
+        target = _max_jac_norm(lambda z: work.decoder_mean.with_jacobian(z)[1], z_train)
 
+    @torch.no_grad()
     def jsig(log_alpha: float) -> float:
         rbf.alpha.fill_(math.exp(log_alpha))
-        return _max_jac_norm(work.decoder_std, z_train)
+        return _max_jac_norm(work.std_jacobian, z_train)
 
     logs = torch.linspace(math.log(cfg.alpha_min), math.log(cfg.alpha_max), cfg.n_grid).tolist()
     values = [jsig(a) for a in logs]

@@ -79,13 +79,26 @@ class IWAE(nn.Module):
         logged MLflow model predicts; `reconstruction_error` scores it)."""
         return self.decoder_mean(self.encode(x)[0])
 
-    def embedding(self, z: torch.Tensor) -> torch.Tensor:
-        """z ↦ [μ(z), σ(z)]: (B, d) → (B, 2D).
+    @property
+    def embedding(self) -> Embedding:
+        """z ↦ [μ(z), σ(z)]: (B, d) → (B, 2D), with its exact Jacobian (`Embedding`).
 
         Its pull-back metric is the paper's E[G] = J_μᵀJ_μ + J_σᵀJ_σ.
         """
-        mean, std = self.decode(z)
-        return torch.cat([mean, std], dim=-1)
+        return Embedding(self)
+
+    def std_with_jacobian(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """σ(z) (B, D) and J_σ(z) = ∂σ/∂z (B, D, d) in closed form: σ = ψ^-1/2, so
+        J_σ = −½ ψ^-3/2 ∂ψ/∂z (`RBFPrecision.with_jacobian`); zero in ``global`` mode."""
+        if self.variance != "rbf":
+            std = self.decoder_std(z).to(z.dtype)
+            return std, z.new_zeros(len(z), self.cfg.x_dim, z.shape[1])
+        psi, dpsi = self.rbf.with_jacobian(z)
+        return psi.rsqrt(), (-0.5 * psi.pow(-1.5)).unsqueeze(-1) * dpsi
+
+    def std_jacobian(self, z: torch.Tensor) -> torch.Tensor:
+        """J_σ(z): (B, d) → (B, D, d) (see `std_with_jacobian`)."""
+        return self.std_with_jacobian(z)[1]
 
     # ------------------------------------------------------------------ the bound
 
@@ -103,7 +116,7 @@ class IWAE(nn.Module):
             log p(x|z_k), log p(z_k), log q(z_k|x), each (K, B).
         """
         m, s = self.encode(x)  # (B, d)
-        eps = torch.randn((k, *m.shape), generator=generator, dtype=m.dtype)  # (K, B, d)
+        eps = torch.randn((k, *m.shape), generator=generator, dtype=m.dtype, device=m.device)  # (K, B, d)
         z = m + s * eps  # (K, B, d)
         zf = z.reshape(-1, z.shape[-1])  # (K·B, d)
         mean, std = self.decode(zf)  # (K·B, D)
@@ -140,6 +153,29 @@ class IWAE(nn.Module):
         """Re-run K-means from the current centres on the current encoder means (the paper's
         refresh every n steps)."""
         self.rbf.fit_centres(self.encoder_means(x_train), seed=0, warm=True)
+
+
+class Embedding:
+    """The map z ↦ [μ(z), σ(z)] of an `IWAE` as `geoal.geometry` uses it: callable (B, d) →
+    (B, 2D), and ``jacobian`` (B, d) → (B, 2D, d) exact — forward mode through the decoder
+    mean (`DecoderMean.with_jacobian`), the RBF head in closed form — instead of autograd."""
+
+    def __init__(self, model: IWAE):
+        self.model = model
+
+    def __call__(self, z: torch.Tensor) -> torch.Tensor:
+        mean, std = self.model.decode(z)
+        return torch.cat([mean, std], dim=-1)
+
+    def jacobian(self, z: torch.Tensor) -> torch.Tensor:
+        """[J_μ; J_σ] at z: (B, d) → (B, 2D, d)."""
+        return self.with_jacobian(z)[1]
+
+    def with_jacobian(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """[μ; σ] (B, 2D) and [J_μ; J_σ] (B, 2D, d) at z, from one forward-mode pass."""
+        mean, j_mean = self.model.decoder_mean.with_jacobian(z)
+        std, j_std = self.model.std_with_jacobian(z)
+        return torch.cat([mean, std], -1), torch.cat([j_mean, j_std], 1)
 
 
 @torch.no_grad()

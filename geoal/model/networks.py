@@ -11,6 +11,73 @@ ENCODER_MIN_VAR = 1e-6
 
 _ACTIVATIONS = {"softplus": F.softplus, "sigmoid": torch.sigmoid, "identity": lambda t: t}
 
+# ------------------------------------------------------------ forward mode (exact Jacobians)
+# A "dual" batch is (B, 1 + d, w): row 0 the primal h(z), rows 1..d the tangents ∂h/∂z_j. Each
+# layer maps all 1 + d rows with one matmul (the bias goes on the primal row only), so a Jacobian
+# costs one forward pass at (1 + d)× the rows — what jacfwd under vmap does in d separate passes.
+
+
+def dual_input(z: torch.Tensor) -> torch.Tensor:
+    """z (B, d) with its identity tangents: (B, 1 + d, d)."""
+    eye = torch.eye(z.shape[1], dtype=z.dtype, device=z.device).expand(len(z), -1, -1)
+    return torch.cat([z.unsqueeze(1), eye], 1)
+
+
+def dual_linear(layer: nn.Linear, h: torch.Tensor) -> torch.Tensor:
+    """W h + b on the primal row, W ḣ on the tangent rows: (B, 1 + d, n) → (B, 1 + d, m)."""
+    out = h @ layer.weight.to(h.dtype).T  # in h's dtype: float64 geometry of a float32 model
+    return torch.cat([out[:, :1] + layer.bias.to(h.dtype), out[:, 1:]], 1)
+
+
+def dual_tanh(h: torch.Tensor) -> torch.Tensor:
+    """tanh(h), (1 − tanh²(h)) ḣ: (B, 1 + d, w) → (B, 1 + d, w)."""
+    y = torch.tanh(h[:, :1])
+    return torch.cat([y, (1 - y * y) * h[:, 1:]], 1)
+
+
+def _dual_activation(name: str, h: torch.Tensor) -> torch.Tensor:
+    """The output activation and its derivative on a dual batch."""
+    a = h[:, :1]
+    if name == "softplus":
+        y, dy = F.softplus(a), torch.sigmoid(a)
+    elif name == "sigmoid":
+        y = torch.sigmoid(a)
+        dy = y * (1 - y)
+    else:
+        return h
+    return torch.cat([y, dy * h[:, 1:]], 1)
+
+
+def _dual(module: nn.Module, h: torch.Tensor) -> torch.Tensor:
+    """A body layer on a dual batch (Linear, Tanh, `ResidualBlock`, or a Sequential of them)."""
+    if isinstance(module, nn.Sequential):
+        for layer in module:
+            h = _dual(layer, h)
+        return h
+    if isinstance(module, nn.Linear):
+        return dual_linear(module, h)
+    if isinstance(module, nn.Tanh):
+        return dual_tanh(h)
+    if isinstance(module, ResidualBlock):
+        return h + dual_linear(module.outer, dual_tanh(dual_linear(module.inner, h)))
+    raise TypeError(f"no forward-mode rule for {type(module).__name__}")
+
+
+def full_precision(t: torch.Tensor):
+    """A context that leaves mixed precision (autocast) for the small layers after it.
+
+    Under ``TrainConfig.precision = bf16-mixed`` only the hidden layers' matmuls run in
+    bfloat16; the heads (encoder mean / variance, decoder output), the RBF precision and the
+    log-densities stay float32 — a bf16 decoder mean carries ≈ 3 significant digits, which is a
+    sizeable fraction of a learned σ of a few hundredths.
+    """
+    return torch.autocast(t.device.type, enabled=False)
+
+
+def widened(t: torch.Tensor) -> torch.Tensor:
+    """``t`` in float32 if autocast left it in a 16-bit type, else unchanged (float64 stays)."""
+    return t.float() if t.dtype in (torch.bfloat16, torch.float16) else t
+
 
 def tanh_mlp(n_in: int, width: int, n_layers: int) -> nn.Sequential:
     """``n_layers`` fully connected tanh layers of ``width`` units: (B, n_in) → (B, width)."""
@@ -36,7 +103,8 @@ class ResidualBlock(nn.Module):
         nn.init.zeros_(self.outer.bias)
 
     def forward(self, h: torch.Tensor) -> torch.Tensor:
-        return h + self.outer(torch.tanh(self.inner(h)))
+        # the residual stream stays float32 under mixed precision; only the branch is bf16
+        return widened(h) + widened(self.outer(torch.tanh(self.inner(h))))
 
 
 class Encoder(nn.Module):
@@ -51,8 +119,10 @@ class Encoder(nn.Module):
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(B, D) → mean (B, d), std (B, d)."""
         h = self.body(x)
-        var = F.softplus(self.var_head(h)) + ENCODER_MIN_VAR
-        return self.mean_head(h), var.sqrt()
+        with full_precision(h):
+            h = widened(h)
+            var = F.softplus(self.var_head(h)) + ENCODER_MIN_VAR
+            return self.mean_head(h), var.sqrt()
 
 
 class DecoderMean(nn.Module):
@@ -76,7 +146,15 @@ class DecoderMean(nn.Module):
             raise ValueError(f"unknown decoder kind {kind!r}: use 'mlp' or 'residual'")
         self.out = nn.Linear(width, x_dim)
         self.activation = _ACTIVATIONS[activation]
+        self.activation_name = activation
+
+    def with_jacobian(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """μ(z) (B, D) and J_μ(z) = ∂μ/∂z (B, D, d), exactly, by forward mode in one pass."""
+        h = _dual_activation(self.activation_name, dual_linear(self.out, _dual(self.body, dual_input(z))))
+        return h[:, 0], h[:, 1:].transpose(1, 2)
 
     def forward(self, z: torch.Tensor) -> torch.Tensor:
         """(B, d) → (B, D)."""
-        return self.activation(self.out(self.body(z)))
+        h = self.body(z)
+        with full_precision(h):
+            return self.activation(self.out(widened(h)))

@@ -22,6 +22,14 @@ from sklearn.cluster import KMeans
 from torch import nn
 from torch.nn import functional as F
 
+from geoal.model.networks import widened
+
+#: v_k = exp(−min(λ_k d, EXP_CAP)): v never drops below e^-87 ≈ 1.6e-38, the smallest normal
+#: float32. Not a modelling choice: subnormal v made the CPU's exp 30× and the ψ matmul 10×
+#: slower (measured on the pendulum model, where 70 % of v underflow); next to ζ ≥ 1e-6 the
+#: change of ψ is below 1e-37.
+EXP_CAP = 87.0
+
 
 def _inverse_softplus(y: torch.Tensor) -> torch.Tensor:
     """softplus⁻¹(y) for y > 0, stable for large y."""
@@ -105,12 +113,36 @@ class RBFPrecision(nn.Module):
         d2 = (z.unsqueeze(-2) - self.centres).pow(2).sum(-1)  # (B, C)
         # Deviation (named): squared distance by default; the paper's norm smoothed at zero.
         d = d2 if self.distance == "squared" else torch.sqrt(d2 + self.norm_eps**2)
-        return torch.exp(-self.bandwidth() * d)
+        return torch.exp(-(self.bandwidth() * d).clamp(max=EXP_CAP))
 
     def forward(self, z: torch.Tensor) -> torch.Tensor:
         """ψ(z): (B, d) → (B, D)."""
         # Deviation (named): the floor ζ, which the paper leaves implicit, caps σ at ζ^-1/2.
-        return self.activations(z) @ self.weight.T + self.zeta
+        with torch.autocast(z.device.type, enabled=False):  # float32 under mixed precision
+            return self.activations(widened(z)) @ self.weight.T + self.zeta
+
+    def with_jacobian(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """ψ(z) (B, D) and ∂ψ/∂z (B, D, d) in closed form.
+
+        ∂ψ_i/∂z = Σ_k W_ik ∂v_k/∂z with ∂v_k/∂z = −λ_k v_k ∂d_k/∂z, where ∂d_k/∂z = 2 (z − c_k)
+        for the squared distance and (z − c_k) / d_k for the smoothed norm.
+        """
+        diff = z.unsqueeze(-2) - self.centres.to(z.dtype)  # (B, C, d), in z's dtype
+        d2 = diff.pow(2).sum(-1)  # (B, C)
+        if self.distance == "squared":
+            d, dd = d2, 2 * diff
+        else:
+            d = torch.sqrt(d2 + self.norm_eps**2)
+            dd = diff / d.unsqueeze(-1)
+        lam = self.bandwidth().to(z.dtype)  # (C,)
+        a = lam * d  # (B, C)
+        v = torch.exp(-a.clamp(max=EXP_CAP))  # (B, C)
+        w = self.weight.to(z.dtype)  # (D, C)
+        lv = torch.where(a > EXP_CAP, 0.0, lam * v)  # the clamp's derivative is 0 (no subnormals)
+        dv = -lv.unsqueeze(-1) * dd  # (B, C, d)
+        B, C, k = dv.shape
+        dpsi = (w @ dv.transpose(0, 1).reshape(C, B * k)).view(-1, B, k).transpose(0, 1)  # one GEMM
+        return v @ w.T + self.zeta, dpsi  # (B, D), (B, D, d)
 
     @torch.no_grad()
     def fit_centres(self, latents: torch.Tensor, seed: int, warm: bool = False) -> None:

@@ -10,6 +10,10 @@ Phase 2 (the paper): σ² = 1/ψ(z) with centres from K-means on the trained enc
 initialised at the warm-up precision; everything trained jointly, centres refreshed by K-means
 every n steps (warm-started from the previous centres, so each W column keeps its region).
 
+The loop is Lightning Fabric's (device placement, the precision's autocast, backward) around a
+plain step: Lightning's Trainer cost ≈ 6 ms per step beyond such a loop at the toy's sizes
+(measured, benchmarks/bench_pool_flow.py), more than the step itself under bf16.
+
 Both phases: Adam, the learning rate constant and then decaying linearly over the last
 ``lr_decay_fraction`` of the phase (removes checkpoint-to-checkpoint jitter). A training whose
 reconstruction MSE stays above ``failure_mse_ratio`` × data variance has failed; it is retried
@@ -23,13 +27,11 @@ import logging
 import os
 import sys
 import time
-import warnings
 from dataclasses import dataclass, field
 
 import lightning as L
 import torch
-from lightning.pytorch.callbacks import TQDMProgressBar
-from torch.utils.data import DataLoader, TensorDataset
+from tqdm.auto import tqdm
 
 from geoal import stop
 from geoal.config import ExperimentConfig, TrainConfig
@@ -48,86 +50,32 @@ def lr_factor(step: int, total: int, decay_fraction: float, final: float) -> flo
     return 1.0 + (final - 1.0) * progress
 
 
-class IWAEModule(L.LightningModule):
-    """One training phase of an `IWAE`: the negative bound, Adam, the learning-rate schedule,
-    and (in the RBF phase) the centre refresh every n steps."""
+def resolve_device(setting: str) -> torch.device:
+    """``ExperimentConfig.device`` resolved: ``auto`` is CUDA when torch sees a GPU, else CPU.
 
-    def __init__(self, model: IWAE, cfg: TrainConfig, x_train: torch.Tensor, total_steps: int):
-        super().__init__()
-        self.model = model
-        self.cfg = cfg
-        self.x_train = x_train  # (N, D), for the centre refresh
-        self.total_steps = total_steps
-
-    def training_step(self, batch: list[torch.Tensor], batch_idx: int) -> torch.Tensor:
-        (x,) = batch  # (B, D)
-        loss = -self.model.bound(x, self.cfg.n_importance).mean()
-        self.log("train_neg_bound", loss, on_step=False, on_epoch=True, prog_bar=True)
-        return loss
-
-    def on_train_batch_end(self, outputs, batch, batch_idx: int) -> None:
-        step = self.global_step
-        if self.model.variance == "rbf" and step % self.cfg.centre_refresh_every == 0:
-            self.model.refresh_centres(self.x_train)
-
-    def configure_optimizers(self):
-        params = [p for p in self.model.parameters() if p.requires_grad]
-        opt = torch.optim.Adam(params, lr=self.cfg.lr)
-        sched = torch.optim.lr_scheduler.LambdaLR(
-            opt,
-            lambda s: lr_factor(
-                s, self.total_steps, self.cfg.lr_decay_fraction, self.cfg.lr_final_factor
-            ),
-        )
-        return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step"}}
+    Raises:
+        ValueError: ``cuda`` asked for where torch sees no CUDA device.
+    """
+    if setting == "cuda" and not torch.cuda.is_available():
+        raise ValueError("device: cuda, but torch sees no CUDA device (a CPU build of torch, or "
+                         "no GPU); set device: auto or cpu")
+    if setting == "auto":
+        setting = "cuda" if torch.cuda.is_available() else "cpu"
+    return torch.device(setting)
 
 
-class _History(L.Callback):
-    """Collects the epoch-mean negative bound."""
+def resolve_precision(setting: str, device: torch.device) -> str:
+    """``TrainConfig.precision`` resolved to a Lightning precision string.
 
-    def __init__(self, phase: str, sink: list[dict]):
-        self.phase = phase
-        self.sink = sink
-
-    def on_train_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
-        value = trainer.callback_metrics.get("train_neg_bound")
-        if value is not None:
-            self.sink.append(
-                {"phase": self.phase, "step": trainer.global_step, "neg_bound": float(value)}
-            )
-
-
-class _Stop(L.Callback):
-    """Ends the training with `geoal.stop.Interrupted` at the first step after a stop request
-    (Lightning tears the Trainer down and re-raises it; a KeyboardInterrupt would make it call
-    ``exit(1)`` in this thread instead)."""
-
-    def on_train_batch_end(self, *_) -> None:
-        stop.check()
-
-
-class _StepBar(TQDMProgressBar):
-    """Lightning's progress bar over a phase's optimiser steps (its default restarts every
-    epoch, and an epoch of these in-memory loaders is a few steps)."""
-
-    def __init__(self, phase: str):
-        super().__init__(refresh_rate=10, leave=False)
-        self.phase = phase
-
-    def on_train_epoch_start(self, trainer: L.Trainer, *_) -> None:
-        if trainer.current_epoch == 0:
-            self.train_progress_bar.reset(total=trainer.max_steps)
-            self.train_progress_bar.set_description(f"training ({self.phase})")
-
-    def on_train_batch_end(self, trainer: L.Trainer, pl_module, outputs, batch, batch_idx) -> None:
-        n = trainer.global_step
-        if self._should_update(n, self.train_progress_bar.total):
-            self.train_progress_bar.n = n
-            self.train_progress_bar.set_postfix(self.get_metrics(trainer, pl_module))
-            self.train_progress_bar.refresh()
-
-    def on_train_epoch_end(self, *_) -> None:
-        pass
+    ``auto`` is ``bf16-mixed`` where the hardware multiplies bfloat16 natively — a CPU with
+    AVX-512-BF16 / AMX (oneDNN's check), a CUDA device that supports bf16 — and ``32-true``
+    elsewhere, where emulated bf16 would be slower than float32.
+    """
+    if setting != "auto":
+        return setting
+    if device.type == "cuda":
+        return "bf16-mixed" if torch.cuda.is_bf16_supported() else "32-true"
+    return "bf16-mixed" if torch.ops.mkldnn._is_mkldnn_bf16_supported() else "32-true"
 
 
 def show_progress(setting: bool | None) -> bool:
@@ -138,13 +86,33 @@ def show_progress(setting: bool | None) -> bool:
     return sys.stderr.isatty() and os.environ.get("CI", "").lower() != "true"
 
 
-def _quiet_lightning() -> None:
-    """Lightning prints hardware and tips banners for every Trainer; geoal builds many."""
-    for name in ("lightning.pytorch", "lightning.fabric", "lightning", "pytorch_lightning",
-                 "lightning_fabric"):  # the last two: standalone packages MLflow's extras bring
-        logging.getLogger(name).setLevel(logging.WARNING)
-    warnings.filterwarnings("ignore", message=".*LeafSpec.*")
-    warnings.filterwarnings("ignore", message=".*does not have many workers.*")
+class Batches:
+    """Shuffled mini-batches of an in-memory tensor, epoch after epoch, without end.
+
+    The same batches as ``DataLoader(TensorDataset(x), batch_size, shuffle=True, drop_last,
+    generator)`` — one ``randperm`` per epoch from ``generator`` — gathered by one index
+    instead of B single-row reads and a collate (≈ 1 ms per step at B = 150, measured).
+    """
+
+    def __init__(self, x: torch.Tensor, batch_size: int, generator: torch.Generator):
+        self.x = x  # (N, D)
+        self.batch_size = min(batch_size, len(x))
+        self.drop_last = len(x) >= batch_size
+        self.generator = generator
+
+    @property
+    def per_epoch(self) -> int:
+        """Batches per pass over the data."""
+        n, b = len(self.x), self.batch_size
+        return n // b if self.drop_last else -(-n // b)
+
+    def __iter__(self):
+        while True:
+            # DataLoader draws its iterator's base seed first; drawn here too, same batches
+            torch.empty((), dtype=torch.int64).random_(generator=self.generator)
+            perm = torch.randperm(len(self.x), generator=self.generator).to(self.x.device)
+            for i in range(self.per_epoch):
+                yield self.x[perm[i * self.batch_size:(i + 1) * self.batch_size]]  # (B, D)
 
 
 def _fit(
@@ -155,30 +123,48 @@ def _fit(
     seed: int,
     phase: str,
     history: list[dict],
+    fabric: L.Fabric,
 ) -> None:
-    loader = DataLoader(
-        TensorDataset(x_train),
-        batch_size=min(cfg.batch_size, len(x_train)),
-        shuffle=True,
-        drop_last=len(x_train) >= cfg.batch_size,
-        num_workers=0,
-        generator=torch.Generator().manual_seed(derive_seed(seed, "loader", phase)),
+    """One phase: ``steps`` Adam steps on the negative bound (paper eq. K) under ``fabric``'s
+    precision, the learning-rate schedule, the RBF centre refresh every n steps (phase 2), and
+    the epoch-mean negative bound appended to ``history``."""
+    params = [p for p in model.parameters() if p.requires_grad]
+    # fused: one kernel for all parameters (≈ 2 ms per step less than foreach on 2 CPU cores)
+    opt = torch.optim.Adam(params, lr=cfg.lr, fused=True)
+    sched = torch.optim.lr_scheduler.LambdaLR(
+        opt, lambda s: lr_factor(s, steps, cfg.lr_decay_fraction, cfg.lr_final_factor)
     )
-    _quiet_lightning()
-    trainer = L.Trainer(  # a new Trainer per phase
-        max_steps=steps,
-        accelerator="cpu",
-        devices=1,
-        logger=False,
-        enable_checkpointing=False,
-        enable_model_summary=False,
-        enable_progress_bar=show_progress(cfg.progress_bar),
-        num_sanity_val_steps=0,
-        deterministic=True,
-        callbacks=[_History(phase, history), _Stop()]
-        + ([_StepBar(phase)] if show_progress(cfg.progress_bar) else []),
+    batches = Batches(
+        x_train, cfg.batch_size, torch.Generator().manual_seed(derive_seed(seed, "loader", phase))
     )
-    trainer.fit(IWAEModule(model, cfg, x_train, steps), loader)
+    refresh = model.variance == "rbf"
+    total, count = torch.zeros((), device=x_train.device), 0  # the epoch's sum of losses
+    bar = tqdm(total=steps, desc=f"training ({phase})", leave=False,
+               disable=not show_progress(cfg.progress_bar), mininterval=0.5)
+    try:
+        for step, x in enumerate(batches, start=1):  # x: (B, D)
+            opt.zero_grad(set_to_none=True)
+            with fabric.autocast():
+                loss = -model.bound(x, cfg.n_importance).mean()
+            fabric.backward(loss)
+            opt.step()
+            sched.step()
+            total += loss.detach().float()
+            count += 1
+            if refresh and step % cfg.centre_refresh_every == 0:
+                model.refresh_centres(x_train)
+            if count == batches.per_epoch or step == steps:
+                history.append({"phase": phase, "step": step, "neg_bound": float(total / count)})
+                total.zero_()
+                count = 0
+                bar.set_postfix(neg_bound=f"{history[-1]['neg_bound']:.3g}", refresh=False)
+            bar.update()
+            stop.check()
+            if step == steps:
+                break
+    finally:
+        bar.refresh()  # the phase's last count, also when it ran faster than mininterval
+        bar.close()
 
 
 @dataclass
@@ -199,26 +185,33 @@ class TrainResult:
     """Wall time of all attempts."""
     history: list[dict] = field(default_factory=list)
     """Epoch-mean negative bound of the kept attempt: dicts with phase, step, neg_bound."""
+    precision: str = "32-true"
+    """The Lightning precision the training ran in (``TrainConfig.precision`` resolved)."""
+    device: str = "cpu"
+    """The device it ran on (the model is returned on the CPU)."""
 
 
 def train_once(
-    cfg: ExperimentConfig, x_train: torch.Tensor, seed: int, init: IWAE | None = None
+    cfg: ExperimentConfig, x_train: torch.Tensor, seed: int, init: IWAE | None = None,
+    fabric: L.Fabric | None = None,
 ) -> tuple[IWAE, list[dict]]:
     """One two-phase training from the initialisation given by ``seed``.
 
     With ``init`` (a warm start, not in the paper): a copy of that model, its α reset to the
     training α and its centres refreshed on ``x_train``, trained for the RBF phase only.
+    ``x_train`` (N, D) and the model live on ``fabric``'s device (None: a float32 CPU Fabric).
     """
+    fabric = fabric or L.Fabric(accelerator="cpu", devices=1, precision="32-true")
     L.seed_everything(seed, workers=True, verbose=False)
     history: list[dict] = []
     if init is not None:
-        model = copy.deepcopy(init).train()
+        model = copy.deepcopy(init).to(fabric.device).train()
         with torch.no_grad():
             model.rbf.alpha.fill_(cfg.model.alpha)
         model.refresh_centres(x_train)
-        _fit_rbf_phase(model, cfg.train, x_train, seed, history)
+        _fit_rbf_phase(model, cfg.train, x_train, seed, history, fabric)
         return model.eval(), history
-    model = IWAE(cfg.model)
+    model = IWAE(cfg.model).to(fabric.device)
     with torch.no_grad():  # start the warm-up variance low (it learns slowly from neutral)
         std = x_train.std(0).clamp(min=1e-3) * cfg.train.init_std_fraction
         if cfg.train.warmup_std is not None:  # deviation (named in TrainConfig): σ fixed
@@ -226,15 +219,16 @@ def train_once(
         model.log_std_global.copy_(std.log())
     model.log_std_global.requires_grad_(cfg.train.warmup_std is None)
     if cfg.train.warmup_steps:
-        _fit(model, cfg.train, x_train, cfg.train.warmup_steps, seed, "warmup", history)
+        _fit(model, cfg.train, x_train, cfg.train.warmup_steps, seed, "warmup", history, fabric)
     model.log_std_global.requires_grad_(True)
     model.switch_to_rbf(x_train, seed=seed)
-    _fit_rbf_phase(model, cfg.train, x_train, seed, history)
+    _fit_rbf_phase(model, cfg.train, x_train, seed, history, fabric)
     return model.eval(), history
 
 
 def _fit_rbf_phase(
-    model: IWAE, cfg: TrainConfig, x_train: torch.Tensor, seed: int, history: list[dict]
+    model: IWAE, cfg: TrainConfig, x_train: torch.Tensor, seed: int, history: list[dict],
+    fabric: L.Fabric,
 ) -> None:
     """Phase 2. With ``rbf_phase = variance`` (a deviation from the paper's joint update) the
     encoder and decoder mean are frozen for the phase and unfrozen after it."""
@@ -242,7 +236,7 @@ def _fit_rbf_phase(
     for module in frozen:
         module.requires_grad_(False)
     try:
-        _fit(model, cfg, x_train, cfg.rbf_steps, seed, "rbf", history)
+        _fit(model, cfg, x_train, cfg.rbf_steps, seed, "rbf", history, fabric)
     finally:
         for module in frozen:
             module.requires_grad_(True)
@@ -258,21 +252,28 @@ def train_iwae(
 
     Args:
         cfg: the experiment config (model, train).
-        x_train: (N, D) float32 training data.
+        x_train: (N, D) float32 training data (on any device).
         seed: initialisation seed; None uses ``cfg.seed``. Attempt a uses derive_seed(seed, a).
         init: warm start from this model (see `train_once`); None trains from scratch.
 
     Returns:
-        The kept attempt (the first that passes the check, else the best).
+        The kept attempt (the first that passes the check, else the best), on the CPU.
     """
     seed = cfg.seed if seed is None else seed
+    device = resolve_device(cfg.device)
+    precision = resolve_precision(cfg.train.precision, device)
+    for name in ("lightning.fabric", "lightning.pytorch.utilities.rank_zero", "lightning_fabric",
+                 "pytorch_lightning.utilities.rank_zero"):  # the last two: MLflow's extras
+        logging.getLogger(name).setLevel(logging.WARNING)  # a precision banner per Fabric
+    fabric = L.Fabric(accelerator=device.type, devices=1, precision=precision)
+    x_train = x_train.to(fabric.device)
     baseline = float(x_train.var(0).mean())  # MSE of predicting the data mean
     t0 = time.perf_counter()
     best: tuple[float, IWAE, list[dict], int] | None = None
     attempt = 0
     for attempt in range(cfg.train.max_retries + 1):
         s = seed if attempt == 0 else derive_seed(seed, "retry", attempt)
-        model, history = train_once(cfg, x_train, s, init)
+        model, history = train_once(cfg, x_train, s, init, fabric)
         mse = reconstruction_error(model, x_train)
         ok = mse == mse and mse <= cfg.train.failure_mse_ratio * baseline  # mse == mse: not NaN
         if best is None or (mse == mse and mse < best[0]):
@@ -288,5 +289,6 @@ def train_iwae(
     mse, model, history, s = best
     failed = not (mse <= cfg.train.failure_mse_ratio * baseline)
     return TrainResult(
-        model, s, attempt + 1, mse, failed, time.perf_counter() - t0, history
+        model.cpu(), s, attempt + 1, mse, failed, time.perf_counter() - t0, history,
+        precision, device.type,
     )
