@@ -39,6 +39,8 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_geodesic.py
 	$(PY) benchmarks/bench_pendulum_render.py
 	$(PY) benchmarks/bench_runners.py
+	$(PY) benchmarks/bench_pool_flow.py
+	$(PY) benchmarks/bench_decision.py
 
 ui: $(STAMP)
 	$(PY) -m geoal.cli ui

@@ -40,8 +40,6 @@ WORKLOAD = ["acquisition.seeds=[0, 1]", "acquisition.rounds=1"]
 ROWS = [  # (label, extra --set items, extra CLI arguments)
     ("sequential, float32, 2 threads", ["train.precision=32-true", "torch_threads=2"], []),
     ("sequential, precision auto, 2 threads", ["torch_threads=2"], []),
-    ("dask 2 workers × 1 thread, float32", ["train.precision=32-true", "torch_threads=1"],
-     ["--runner", "dask", "--workers", "2"]),
     ("dask 2 workers × 1 thread, precision auto", ["torch_threads=1"],
      ["--runner", "dask", "--workers", "2"]),
 ]

@@ -38,3 +38,27 @@ def best_of(fn, repeats: int = 3) -> float:
         fn()
         times.append(time.perf_counter() - t)
     return min(times)
+
+
+def stream_fit(name: str):
+    """(config, round-0 `Fit`, anchor latents (A, d)) of configs/<name>.yaml, seed 0: trained,
+    calibrated and saved under outputs/bench/ once, read back after that."""
+    import json
+
+    from geoal.experiments import experiment
+    from geoal.fit import Fit, fit
+
+    cfg = load_config(settings.PROJECT_ROOT / "configs" / f"{name}.yaml")
+    exp = experiment(cfg)
+    x = torch.as_tensor(exp.initial_data(), dtype=torch.float32)
+    path = settings.OUTPUTS_DIR / "bench" / f"{name}-round0.pt"
+    if path.exists():
+        model, meta = load_model(path)
+        result = Fit(model, model.encoder_means(x), meta["metrics"])
+    else:
+        result = fit(cfg, x, cfg.seed)
+        save_model(result.model, path, meta={"metrics": json.loads(json.dumps(result.metrics))})
+    for p in result.model.parameters():
+        p.requires_grad_(False)
+    anchors = result.model.encoder_means(torch.as_tensor(exp.oracle.anchor_observations()))
+    return cfg, result, anchors

@@ -86,8 +86,10 @@ def _check(cfg, fresh: bool, other_version: str = "refuse") -> None:
     (data, strategies, budget, model shape), the tracking store, the checkpoints of an
     unfinished run to continue."""
     from geoal import runs
+    from geoal.model.training import resolve_device
     from geoal.store import contained
 
+    resolve_device(cfg.device)
     experiment(cfg).check()
     uri = settings.mlflow_tracking_uri()
     check_store(uri)
@@ -304,6 +306,78 @@ def _demonstrate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _decide(args: argparse.Namespace) -> int:
+    """One stream decision on a finished (or running) stream run's model: the geodesic between
+    two anchors (``--pair``) or two observations (``--file``), max MF / τ, and the time taken."""
+    import time
+
+    import numpy as np
+    import torch
+
+    from geoal.config import ExperimentConfig
+    from geoal.data import read_arrays
+    from geoal.store import RunStore
+    from geoal.stream import decide, pairs, round_fit, round_graph
+    from geoal.tracking import run_config
+
+    if (args.pair is None) == (args.file is None):
+        raise ConfigError("decide: give --pair A<i>A<j> (two of the run's anchors) or --file "
+                          "X.npz (two observations), not both")
+    uri = settings.mlflow_tracking_uri()
+    check_store(uri)
+    folders = sorted(settings.OUTPUTS_DIR.glob(f"*/{args.run_id}/run.json"))
+    config = run_config(uri, args.run_id)
+    if not folders or config is None:
+        raise ConfigError(f"decide: no stream run {args.run_id} in {uri} with its folder under "
+                          f"{settings.OUTPUTS_DIR}; give the parent run id `geoal run` printed")
+    cfg = ExperimentConfig.model_validate(config)
+    if experiment(cfg).loop != "stream":
+        raise ConfigError(f"decide: run {args.run_id} is a pool run; decisions are made in "
+                          "stream runs (pendulum, panda, demos)")
+    store = RunStore(folders[0].parent)
+    data = store.arrays("data")
+    if data is None:  # a run made before its data were written to data.npz
+        exp = experiment(cfg)
+        data = {"initial": exp.initial_data(), "anchors": exp.oracle.anchor_observations()}
+    rounds = sorted(int(p.parent.name.split("-")[1]) for p in store.folder.glob("round-*/metrics.json"))
+    r = rounds[-1] if args.round is None and rounds else args.round
+    if r is None or r not in rounds:
+        raise ConfigError(f"decide: run {args.run_id} has no trained round {r} (it has: "
+                          f"{', '.join(map(str, rounds)) or 'none'}); pass --round")
+    fit_ = round_fit(data["initial"], store, r)
+    encode = fit_.model.encoder_means
+    anchors = encode(torch.as_tensor(data["anchors"], dtype=torch.float32))  # (A, d)
+    if args.pair is not None:
+        named = {p.name: p for p in pairs(len(anchors), cfg.stream.cyclic)}
+        if args.pair not in named:
+            raise ConfigError(f"decide: --pair {args.pair}: the run's pairs are {', '.join(named)}")
+        name, z0, z1 = args.pair, anchors[named[args.pair].i], anchors[named[args.pair].j]
+    else:
+        how = "save it with np.savez(path, observations=np.stack([start, end]))"
+        arrays = read_arrays(Path(args.file), f"no such file; {how}", how)
+        if "observations" not in arrays:
+            raise ConfigError(f"decide: {args.file} has no array 'observations'; {how}")
+        obs = arrays["observations"]
+        if obs.ndim != 2 or len(obs) != 2 or obs.shape[1] != data["initial"].shape[1]:
+            raise ConfigError(f"decide: {args.file}: 'observations' must be (2, "
+                              f"{data['initial'].shape[1]}): a start and an end; got {obs.shape}")
+        z = encode(torch.as_tensor(np.asarray(obs, dtype=np.float32)))
+        name, z0, z1 = Path(args.file).name, z[0], z[1]
+        anchors = torch.cat([anchors, z])
+    t0 = time.perf_counter()
+    graph = round_graph(fit_, anchors, cfg.stream)
+    t1 = time.perf_counter()
+    g = decide(fit_, z0, z1, cfg.stream, graph)
+    t2 = time.perf_counter()
+    ratio = g.max_mf / fit_.tau
+    verdict = "exceeds τ: ask for a demonstration" if ratio > 1 else "below τ: no demonstration"
+    print(f"{name} on round {r}: {verdict} (max MF / τ = {ratio:.3g}, τ = {fit_.tau:.4g}); "
+          f"geodesic length {g.length:.4g}")
+    print(f"decision {1e3 * (t2 - t1):.0f} ms; the round's latent graph (built once per model, "
+          f"shared by its decisions) {1e3 * (t1 - t0):.0f} ms")
+    return 0
+
+
 def _ui(args: argparse.Namespace) -> int:
     from geoal.tracking import experiment_url, experiments
 
@@ -386,6 +460,14 @@ def build_parser() -> argparse.ArgumentParser:
     demo_.add_argument("--file", required=True,
                        help="an .npz with 'observations' (F, D): the movement's frames in order")
     demo_.set_defaults(func=_demonstrate)
+    decide_ = sub.add_parser("decide", help="one stream decision on a stream run's model: does "
+                             "the geodesic between two states exceed τ?")
+    decide_.add_argument("run_id", help="the MLflow parent run id of a stream run")
+    decide_.add_argument("--pair", help="two of the run's anchors, e.g. A2A3")
+    decide_.add_argument("--file", help=".npz with 'observations' (2, D): a start and an end")
+    decide_.add_argument("--round", type=int, help="the round whose model decides (default: "
+                         "the last trained)")
+    decide_.set_defaults(func=_decide)
     ui = sub.add_parser("ui", help="open the MLflow UI on the project's store")
     ui.add_argument("--port", type=int, default=5000)
     ui.set_defaults(func=_ui)

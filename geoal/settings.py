@@ -38,6 +38,7 @@ _DEFAULTS = {
     "PREFECT_HOME": str(PROJECT_ROOT / ".prefect"),
     "DASK_LOGGING__DISTRIBUTED": "warning",  # dask's per-worker INFO lines drown the progress
     "MLFLOW_LOGGING_LEVEL": "WARNING",  # "Creating initial MLflow database tables..." etc.
+    "MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR": "false",  # a bar per download (geoal decide)
     # geoal's progress lines (rounds, lanes, requests for demonstrations) also go to the flow
     # and task run logs of the Prefect API; outside a flow run they stay local, silently
     "PREFECT_LOGGING_EXTRA_LOGGERS": "geoal",

@@ -36,6 +36,7 @@ import torch
 
 from geoal import stop
 from geoal.config import ExperimentConfig, StreamConfig
+from geoal.errors import CheckpointError
 from geoal.fit import Fit, fit
 from geoal.geometry import Geodesic, GeodesicOptions, LatentGraph, geodesic, resample
 from geoal.oracle import Demonstration, Oracle
@@ -126,23 +127,44 @@ class Trajectory:
                 f"{self.name}_frame_t": self.frame_t, f"{self.name}_frame_mf": self.frame_mf}
 
 
+def _graph_latents(fit_: Fit, cfg: StreamConfig) -> torch.Tensor:
+    step = -(-len(fit_.latents) // cfg.geodesic_graph_latents)  # ceil: at most that many
+    return fit_.latents[::step]
+
+
+def _options(cfg: StreamConfig) -> GeodesicOptions:
+    return GeodesicOptions(graph=cfg.geodesic_graph, edge_subdivisions=cfg.geodesic_subdivisions)
+
+
+def round_graph(fit_: Fit, ends: torch.Tensor, cfg: StreamConfig) -> LatentGraph | None:
+    """The latent graph a round's decisions share (its edges weighed once; None for a method
+    without a graph). ``ends`` (A, d): the latents its box must cover (the anchors)."""
+    if not cfg.geodesic_method.startswith("graph"):
+        return None
+    return LatentGraph.build(fit_.model.embedding, _graph_latents(fit_, cfg), _options(cfg), ends)
+
+
+def decide(fit_: Fit, z0: torch.Tensor, z1: torch.Tensor, cfg: StreamConfig,
+           graph: LatentGraph | None = None) -> Geodesic:
+    """One stream decision: the geodesic from z0 to z1 (d,) under ``fit_``'s model and the MF
+    along it (paper eq. acqfct on the curve); it asks for a demonstration when its max MF
+    exceeds ``fit_.tau``. ``graph``: the round's `round_graph` (None builds one for the pair)."""
+    return geodesic(fit_.model.embedding, z0, z1, method=cfg.geodesic_method,
+                    n_points=cfg.geodesic_points, latents=_graph_latents(fit_, cfg),
+                    options=_options(cfg), graph=graph)
+
+
 def trajectories(fit_: Fit, oracle: Oracle, cfg: StreamConfig,
                  shown: Sequence[Demonstration] = ()) -> list[Trajectory]:
     """Geodesics between the anchors' latents under ``fit_``'s model, MF along them (paper eq.
     acqfct on the curve), their decoded frames and the oracle's figures of them."""
     model = fit_.model
     anchors = model.encoder_means(torch.as_tensor(oracle.anchor_observations()))  # (A, d)
-    opts = GeodesicOptions(graph=cfg.geodesic_graph, edge_subdivisions=cfg.geodesic_subdivisions)
-    step = -(-len(fit_.latents) // cfg.geodesic_graph_latents)  # ceil: at most that many
-    graph_latents = fit_.latents[::step]
-    graph = None  # one latent graph for the round's pairs: its edges are weighed once
-    if cfg.geodesic_method.startswith("graph"):
-        graph = LatentGraph.build(model.embedding, graph_latents, opts, ends=anchors)
+    graph = round_graph(fit_, anchors, cfg)  # one graph for the round's pairs
     out = []
     for pair in pairs(len(anchors), cfg.cyclic):
         stop.check()  # a geodesic takes up to seconds
-        g = geodesic(model.embedding, anchors[pair.i], anchors[pair.j], method=cfg.geodesic_method,
-                     n_points=cfg.geodesic_points, latents=graph_latents, options=opts, graph=graph)
+        g = decide(fit_, anchors[pair.i], anchors[pair.j], cfg, graph)
         points = resample(g.points, cfg.frames)  # (F, d), equal latent arc length
         with torch.no_grad():
             frames = model.decoder_mean(points).numpy()  # (F, D)
@@ -212,14 +234,33 @@ class StreamState:
         start = len(done)
         if len(rows) and (rows["round"] >= start).any():
             store.write("trajectories", rows[rows["round"] < start])
-        demos = ()
-        if stored is not None:
-            keys = sorted({tuple(k) for k in np.stack([stored["round"], stored["pair"],
-                                                       stored["demo"]], 1).tolist()})
-            demos = tuple(_recorded(stored, *key) for key in keys)
+        demos = recorded(stored)
         last = done["requested"].iloc[-1] if start else "-"
         stopped = start > cfg.rounds or not isinstance(last, str) or not last.strip()
         return cls(start, demos, stopped)
+
+
+def recorded(stored: dict[str, np.ndarray] | None) -> tuple[Recorded, ...]:
+    """The demonstrations in the arrays of a run's demos.npz (None: none yet)."""
+    if stored is None:
+        return ()
+    keys = sorted({tuple(k) for k in np.stack([stored["round"], stored["pair"],
+                                               stored["demo"]], 1).tolist()})
+    return tuple(_recorded(stored, *key) for key in keys)
+
+
+def round_fit(x0: np.ndarray, store: RunStore, r: int) -> Fit:
+    """Round r's fit of a stream run, read back (nothing written): its model and τ, its latents
+    from the data it trained on — ``x0`` (N, D) and the demonstrations recorded before r.
+
+    Raises:
+        CheckpointError: round r has no complete fit, or a file is unreadable.
+    """
+    if not store.has_fit(r):
+        raise CheckpointError(f"{store.folder}: round {r} has no trained model (round-{r}/model.pt "
+                              "and metrics.json)")
+    shown = [d.demo.observations for d in recorded(store.arrays("demos")) if d.round < r]
+    return store.load_fit(r, torch.as_tensor(np.concatenate([x0, *shown]), dtype=torch.float32))
 
 
 def _recorded(stored: dict[str, np.ndarray], r: int, pair: int, index: int) -> Recorded:

@@ -160,6 +160,19 @@ def run_tags(uri: str, run_id: str) -> dict[str, str] | None:
         return None
 
 
+def run_config(uri: str, run_id: str) -> dict | None:
+    """The config a parent run logged (``config.yaml``); None if the store has no such run or
+    the run has no config."""
+    if run_tags(uri, run_id) is None:
+        return None
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            path = client(uri).download_artifacts(run_id, "config.yaml", tmp)
+            return yaml.safe_load(Path(path).read_text())
+    except (MlflowException, OSError):
+        return None
+
+
 def artifact_root(uri: str) -> str | None:
     """Artifact root for new experiments: beside a sqlite store (``<db folder>/artifacts``);
     None (the server's choice) for other stores."""

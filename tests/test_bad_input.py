@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from geoal import cli, runs, settings
 from geoal.config import load_config
@@ -82,7 +83,10 @@ CASES = {
     "data dimension ≠ explicit model.x_dim": (lambda t: ["--set", "data.path=" + _npz(
         t, **{k: np.zeros((n, 3), np.float32) for k, n in (("train", 50), ("test", 20), ("pool", 40))}),
         "--set", "model.x_dim=2"], "but model.x_dim = 2; set --set model.x_dim=3"),
+    "unknown precision": (lambda t: ["--set", "train.precision=fp8"], "train.precision: Input should be"),
 }
+if not torch.cuda.is_available():  # this machine and CI: asking for CUDA is a one-line error
+    CASES["no CUDA device"] = (lambda t: ["--set", "device=cuda"], "device: cuda, but torch sees no CUDA")
 
 
 @pytest.mark.parametrize("case", list(CASES))

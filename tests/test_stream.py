@@ -4,6 +4,8 @@ API and a real MLflow sqlite store in a temporary folder)."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -160,3 +162,43 @@ def test_flow_logs_each_rounds_model_its_data_and_a_description(pendulum_run):
     assert text.startswith(f"**{cfg.name}**: {result.headline}") and "A2A3 MF/τ" in text
     last = result.tables["rounds"][-1]
     assert result.headline.endswith(f"({int(last['n_demonstrations'])} demonstrations)")
+
+
+def test_decide_repeats_the_runs_own_decisions_and_refuses_bad_input(pendulum_run, monkeypatch,
+                                                                      tmp_path, capsys):
+    """`geoal decide RUN_ID --pair P` on the run's last round gives the verdict and max MF / τ
+    the loop logged for that pair (the same round graph and solver); two observations from a
+    file decide too (an anchor pair given as observations: the same answer); bad input is one
+    line and exit 2."""
+    import numpy as np
+    import pandas as pd
+
+    from geoal import cli, settings
+
+    cfg, tracker, result = pendulum_run
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", tracker.uri)
+    monkeypatch.setattr(settings, "OUTPUTS_DIR", Path(result.out).parents[1])
+    rows = pd.read_csv(Path(result.out) / "trajectories.csv")
+    last = rows[rows["round"] == rows["round"].max()].set_index("pair")
+    for pair in ("A1A2", "A2A3"):
+        assert cli.main(["decide", result.parent_run_id, "--pair", pair]) == 0
+        out = capsys.readouterr().out
+        logged = last.loc[pair, "max_mf_over_tau"]
+        assert f"max MF / τ = {logged:.3g}" in out, (out, logged)
+        assert ("exceeds τ" in out) == bool(last.loc[pair, "exceeds"])
+    anchors = np.load(Path(result.out) / "data.npz")["anchors"]
+    np.savez(tmp_path / "two.npz", observations=anchors[[1, 2]])
+    assert cli.main(["decide", result.parent_run_id, "--file", str(tmp_path / "two.npz")]) == 0
+    assert f"max MF / τ = {last.loc['A2A3', 'max_mf_over_tau']:.3g}" in capsys.readouterr().out
+    np.savez(tmp_path / "three.npz", observations=anchors[:3])
+    for argv, message in [
+        (["--pair", "A1A9"], "the run's pairs are A1A2, A2A3, A3A4, A4A1"),
+        (["--file", str(tmp_path / "three.npz")], "must be (2, 256)"),
+        (["--pair", "A1A2", "--round", "7"], "has no trained round 7"),
+        ([], "give --pair"),
+    ]:
+        assert cli.main(["decide", result.parent_run_id, *argv]) == 2
+        err = capsys.readouterr().err
+        assert message in err and len(err.strip().splitlines()) == 1, err
+    assert cli.main(["decide", "0" * 32, "--pair", "A1A2"]) == 2
+    assert "no stream run" in capsys.readouterr().err

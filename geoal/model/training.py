@@ -35,6 +35,7 @@ from tqdm.auto import tqdm
 
 from geoal import stop
 from geoal.config import ExperimentConfig, TrainConfig
+from geoal.errors import ConfigError
 from geoal.model.iwae import IWAE, reconstruction_error
 from geoal.seeding import derive_seed
 
@@ -54,11 +55,11 @@ def resolve_device(setting: str) -> torch.device:
     """``ExperimentConfig.device`` resolved: ``auto`` is CUDA when torch sees a GPU, else CPU.
 
     Raises:
-        ValueError: ``cuda`` asked for where torch sees no CUDA device.
+        ConfigError: ``cuda`` asked for where torch sees no CUDA device.
     """
     if setting == "cuda" and not torch.cuda.is_available():
-        raise ValueError("device: cuda, but torch sees no CUDA device (a CPU build of torch, or "
-                         "no GPU); set device: auto or cpu")
+        raise ConfigError("device: cuda, but torch sees no CUDA device (a CPU build of torch, "
+                          "or no GPU); set device: auto or cpu")
     if setting == "auto":
         setting = "cuda" if torch.cuda.is_available() else "cpu"
     return torch.device(setting)
@@ -129,7 +130,7 @@ def _fit(
     precision, the learning-rate schedule, the RBF centre refresh every n steps (phase 2), and
     the epoch-mean negative bound appended to ``history``."""
     params = [p for p in model.parameters() if p.requires_grad]
-    # fused: one kernel for all parameters (≈ 2 ms per step less than foreach on 2 CPU cores)
+    # fused: one kernel for all parameters (0.8–1.5 ms per toy step less than foreach, 2 cores)
     opt = torch.optim.Adam(params, lr=cfg.lr, fused=True)
     sched = torch.optim.lr_scheduler.LambdaLR(
         opt, lambda s: lr_factor(s, steps, cfg.lr_decay_fraction, cfg.lr_final_factor)
