@@ -76,8 +76,8 @@ def baseline(overrides: list[str]) -> float:
     cfg = load_config(CONFIG, WORKLOAD + overrides)
     torch.set_num_threads(cfg.torch_threads or 2)
     d = cfg.data
-    x = torch.as_tensor(make_toy(d.n_train, d.n_test, d.n_pool, d.noise, d.seed).train)
-    extra = torch.as_tensor(make_toy(d.n_train, d.n_test, d.n_pool, d.noise, d.seed).pool)
+    data = make_toy(d.n_train, d.n_test, d.n_pool, d.noise, d.seed)
+    x, extra = torch.as_tensor(data.train), torch.as_tensor(data.pool)
     t0 = time.perf_counter()
     for seed in cfg.acquisition.seeds:
         plain_training(cfg, x, seed)  # round 0

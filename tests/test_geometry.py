@@ -242,8 +242,12 @@ def test_the_embeddings_forward_mode_jacobian_equals_jacfwd(decoder, activation,
             p.normal_(0, 0.5)  # residual blocks start at zero: make their branch count
     model.variance = variance
     z = torch.cat([torch.randn(30, 2, dtype=torch.float64), model.rbf.centres[:1]])
-    exact = model.embedding.jacobian(z)  # (B, 2D, d)
+    with torch.no_grad():
+        exact = model.embedding.jacobian(z)  # (B, 2D, d)
     reference = jacobian(lambda t: model.embedding(t), z)  # a plain callable: jacfwd under vmap
     assert exact.shape == (31, 14, 2)
-    assert float(exact[:, 7:].abs().max()) > (0 if variance == "rbf" else -1)
+    if variance == "rbf":  # J_σ carries signal, so the comparison below tests the RBF rule
+        assert float(exact[:, 7:].abs().max()) > 1e-3
+    else:  # a global σ does not depend on z
+        assert float(exact[:, 7:].abs().max()) == 0.0
     torch.testing.assert_close(exact, reference, rtol=0, atol=1e-10)

@@ -130,7 +130,7 @@ def _dense_length(f: Map, points: torch.Tensor, opts: GeodesicOptions) -> float:
 # ---------------------------------------------------------------------------- solvers
 
 
-def _discrete(f: Map, start: torch.Tensor, opts: GeodesicOptions):
+def _discrete(f: Map, start: torch.Tensor, start_length: float, opts: GeodesicOptions):
     """L-BFGS on the interior points, from ``start``.
 
     Every ``checkpoint_every`` iterations the curve's dense length (the length `geodesic`
@@ -160,7 +160,7 @@ def _discrete(f: Map, start: torch.Tensor, opts: GeodesicOptions):
 
     with torch.no_grad():
         trace = [float(curve_energy(f, curve()))]
-    best, best_len, iters, waited = inner.detach().clone(), _dense_length(f, start, opts), 0, 0
+    best, best_len, iters, waited = inner.detach().clone(), start_length, 0, 0
     for _ in range(max(opts.max_iter // opts.checkpoint_every, 1)):
         opt.step(closure)
         iters += opts.checkpoint_every
@@ -268,7 +268,7 @@ def geodesic(
             start, start_length = path, path_length
     iters, trace = 0, []
     if method in ("graph+discrete", "discrete"):
-        curve, iters, trace = _discrete(f, start, opts)
+        curve, iters, trace = _discrete(f, start, start_length, opts)
     elif method == "nn":
         curve, iters, trace = _nn(f, z0, z1, n_points, opts)
     else:

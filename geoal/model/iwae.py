@@ -158,7 +158,9 @@ class IWAE(nn.Module):
 class Embedding:
     """The map z ↦ [μ(z), σ(z)] of an `IWAE` as `geoal.geometry` uses it: callable (B, d) →
     (B, 2D), and ``jacobian`` (B, d) → (B, 2D, d) exact — forward mode through the decoder
-    mean (`DecoderMean.with_jacobian`), the RBF head in closed form — instead of autograd."""
+    mean (`DecoderMean.with_jacobian`), the RBF head in closed form — instead of autograd.
+    JᵀJ of this Jacobian is the paper's expected metric E[G] = J_μᵀJ_μ + J_σᵀJ_σ (Section
+    methods-geodesic), whose sqrt det is the MF of eq. acqfct."""
 
     def __init__(self, model: IWAE):
         self.model = model

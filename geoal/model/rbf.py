@@ -108,12 +108,17 @@ class RBFPrecision(nn.Module):
         """λ_k = α · s_k⁻² (paper, Section methods-geodesic): (C,)."""
         return self.alpha / self.scales.pow(2)
 
-    def activations(self, z: torch.Tensor) -> torch.Tensor:
-        """v_k(z) = exp(−λ_k d(z, c_k)): (B, d) → (B, C)."""
-        d2 = (z.unsqueeze(-2) - self.centres).pow(2).sum(-1)  # (B, C)
+    def _exponent(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """λ_k d(z, c_k) (B, C), with z − c_k (B, C, d) and d (B, C), in z's dtype."""
+        diff = z.unsqueeze(-2) - self.centres.to(z.dtype)  # (B, C, d)
+        d2 = diff.pow(2).sum(-1)  # (B, C)
         # Deviation (named): squared distance by default; the paper's norm smoothed at zero.
         d = d2 if self.distance == "squared" else torch.sqrt(d2 + self.norm_eps**2)
-        return torch.exp(-(self.bandwidth() * d).clamp(max=EXP_CAP))
+        return self.bandwidth().to(z.dtype) * d, diff, d
+
+    def activations(self, z: torch.Tensor) -> torch.Tensor:
+        """v_k(z) = exp(−λ_k d(z, c_k)): (B, d) → (B, C)."""
+        return torch.exp(-self._exponent(z)[0].clamp(max=EXP_CAP))
 
     def forward(self, z: torch.Tensor) -> torch.Tensor:
         """ψ(z): (B, d) → (B, D)."""
@@ -127,15 +132,9 @@ class RBFPrecision(nn.Module):
         ∂ψ_i/∂z = Σ_k W_ik ∂v_k/∂z with ∂v_k/∂z = −λ_k v_k ∂d_k/∂z, where ∂d_k/∂z = 2 (z − c_k)
         for the squared distance and (z − c_k) / d_k for the smoothed norm.
         """
-        diff = z.unsqueeze(-2) - self.centres.to(z.dtype)  # (B, C, d), in z's dtype
-        d2 = diff.pow(2).sum(-1)  # (B, C)
-        if self.distance == "squared":
-            d, dd = d2, 2 * diff
-        else:
-            d = torch.sqrt(d2 + self.norm_eps**2)
-            dd = diff / d.unsqueeze(-1)
+        a, diff, d = self._exponent(z)  # (B, C), (B, C, d), (B, C)
+        dd = 2 * diff if self.distance == "squared" else diff / d.unsqueeze(-1)  # ∂d_k/∂z
         lam = self.bandwidth().to(z.dtype)  # (C,)
-        a = lam * d  # (B, C)
         v = torch.exp(-a.clamp(max=EXP_CAP))  # (B, C)
         w = self.weight.to(z.dtype)  # (D, C)
         lv = torch.where(a > EXP_CAP, 0.0, lam * v)  # the clamp's derivative is 0 (no subnormals)
