@@ -30,3 +30,4 @@ stream:
   rounds: 2
   demo_frames: 2001     # the transition: 2 s at 1 kHz
   frames: 200           # decoded configurations played back along the geodesic
+  frame_spacing: latent # as the README's Panda report was measured (constant speed: issue 15)

@@ -1,6 +1,25 @@
-# The pendulum experiment of configs/pendulum.yaml scaled to finish in under 10 minutes on 2 CPU
-# cores: lr 5e-4 and batch 64 instead of the paper's 1e-4 and 32, 1500 + 500 training steps,
-# at most 2 retrainings. Everything else as configs/pendulum.yaml (see its notes).
+# The pendulum experiment (paper Section pendulum_experiment) in under 8 minutes on 2 CPU cores:
+# lr 5e-4 and batch 64 instead of the paper's 1e-4 and 32, 1 500 + 500 training steps, at most
+# 3 retrainings. The choices beyond the paper, each a config field with its measured effect
+# (README, "Report: the pendulum"; 5 seeds of this config):
+#   train.init pca, train.warmup_std 0.8 — the encoder starts on the images' principal plane,
+#       which is already the paper's ring of two arcs, and a larger fixed warm-up σ keeps the
+#       arcs short; a random start curled each arc (σ 0.4: A1→A2 cut across a curl, 40° jump)
+#       and σ ≥ 0.7 from a random start collapsed the posterior (reconstruction MSE = data
+#       variance)
+#   train.rbf_phase variance — the joint RBF phase spread the latents ≈ ×10 and tangled the arcs
+#   model.bandwidth cluster_spread, 256 centres — kernels as narrow as the arcs
+#   calibration.threshold quantile 0.999 — the decision is the maximum of 1 024 MF samples along
+#       a geodesic; mean + std is near the data's 88th percentile, so geodesics along the arcs
+#       exceeded it (round 0: A1→A2 and A3→A4 at 1.5–5.2 × mean + std on 5 of 5 seeds). Over all
+#       training latents, demonstrations included, as the paper (threshold_data: initial moved
+#       the ratios by 0.8–1.9×, measured on 30 round models, without a clear gain)
+#   stream.demos_per_request 5, demo_frames 600 — a 100-frame minimum-jerk demonstration puts
+#       ≈ 30 images into the 30° gap it crosses, against ≈ 1 500 per 30° of data; the retrained
+#       latent then squeezes the gap and the decoded movement still jumps (3 × 300: 12–49° after
+#       3 retrainings on 5 of 5 seeds)
+#   stream.frame_spacing riemannian (the default) — frames at equal length under G, the geodesic
+#       at constant speed
 name: pendulum-quick
 seed: 0
 torch_threads: 2
@@ -23,11 +42,16 @@ train:
   lr: 5.0e-4
   batch_size: 64
   n_importance: 5
-  warmup_std: 0.4
+  init: pca
+  warmup_std: 0.8
   warmup_steps: 1500
   rbf_phase: variance
   rbf_steps: 500
   centre_refresh_every: 500
+calibration:
+  threshold: quantile
+  threshold_quantile: 0.999
 stream:
-  rounds: 2
-  demo_frames: 100
+  rounds: 3
+  demo_frames: 600
+  demos_per_request: 5

@@ -1,17 +1,16 @@
 # The image pendulum (paper Section pendulum_experiment, appendix table "pendulum"):
 # stream-based active learning along geodesics between A1…A4 = 40°, 120°, 200°, 280°.
 # The paper's table: 256 inputs, encoder 2 tanh FC × 512, decoder 10 residual × 128 with a
-# sigmoid mean and RBF variance, lr 1e-4, K = 5, batch 32. Step counts are not in the paper;
-# at lr 1e-4 and batch 32 the warm-up is given 10× the quick config's steps (a 1000-step probe had
-# not started to learn: reconstruction MSE 0.0251 vs data variance 0.0259).
-# Three choices beyond the paper, each measured on this data (README, "Stream-based active
-# learning: the pendulum"):
-#   train.warmup_std 0.4   — a fixed warm-up σ; a learned one (→ 0.03) curls the arcs across
-#                            each other, and geodesics then jump between the folds
-#   train.rbf_phase variance — the joint RBF phase spread the latents ≈ ×10 and tangled the arcs
-#   model.bandwidth cluster_spread, 256 centres — kernels as narrow as the arcs, so the MF rises
-#                            in the gaps between them (the paper's rule gives kernels ~ the whole
-#                            latent cloud, and the gaps between folds look like data)
+# sigmoid mean and RBF variance, lr 1e-4, K = 5, batch 32. Step counts are not in the paper
+# (a 1000-step probe at lr 1e-4 had not started to learn: reconstruction MSE 0.0251 vs data
+# variance 0.0259). Warm-up steps, measured on round 0 of seed 0 with this recipe (max MF / τ
+# of A1→A2, A2→A3, A3→A4, A4→A1): 15 000 — 7.6, 14.9, 1.56, 14.1 (the arcs grow long and
+# wiggle, A1→A2 cuts a bend); 7 500 — 1.53, 4.0, 1.49, 4.0; 5 000 — 1.38, 1.51, 0.89, 2.55. None
+# shows the paper's "only the gap pairs above τ"; 5 000 comes nearest and is kept.
+# The choices beyond the paper are those of configs/pendulum-quick.yaml (see its notes and the
+# README, "Report: the pendulum"): a PCA start and a fixed warm-up σ of 0.8, the RBF phase on
+# the variance only, kernels as narrow as the arcs, τ the 99.9th percentile of MF over the
+# training latents, five 600-frame demonstrations per request, frames at constant speed.
 name: pendulum
 seed: 0
 torch_threads: 2
@@ -34,11 +33,16 @@ train:
   lr: 1.0e-4
   batch_size: 32
   n_importance: 5
-  warmup_std: 0.4
-  warmup_steps: 15000
+  init: pca
+  warmup_std: 0.8
+  warmup_steps: 5000
   rbf_phase: variance
   rbf_steps: 2000
   centre_refresh_every: 500
+calibration:
+  threshold: quantile
+  threshold_quantile: 0.999
 stream:
   rounds: 3
-  demo_frames: 100
+  demo_frames: 600
+  demos_per_request: 5

@@ -56,6 +56,27 @@ def threshold(mf: torch.Tensor, log_space: bool = False) -> float:
     return float(mf.mean() + mf.std(unbiased=False))
 
 
+def quantile_threshold(mf: torch.Tensor, q: float) -> float:
+    """τ as the q-quantile of the MF over the training latents (linear interpolation).
+
+    Not the paper's rule (`threshold`): a stream decision compares the *maximum* of n MF
+    samples along a geodesic with τ, while mean + std describes one sample. The maximum of n
+    independent draws from the data's own MF distribution has its median at the 1 − ln 2 / n
+    quantile, so q ≈ 1 − 1/n (0.999 for n = 1 024) puts τ where the maximum along a path on
+    the data lands; samples along one curve are strongly correlated, so fewer than n are
+    independent and such a path stays below it more often than not (see
+    `geoal.config.CalibrationConfig.threshold`).
+
+    Args:
+        mf: (N,) magnification factors, positive.
+        q: the quantile, 0 < q < 1.
+    """
+    mf = torch.as_tensor(mf, dtype=torch.float64).flatten()
+    if mf.numel() == 0 or not torch.isfinite(mf).all() or (mf <= 0).any():
+        raise ValueError("quantile_threshold needs a non-empty set of finite, positive MF values")
+    return float(torch.quantile(mf, q))
+
+
 # ----------------------------------------------------------------------------- strategies
 
 

@@ -175,6 +175,22 @@ class TrainConfig(Strict):
     global std from ``init_std_fraction``). Not in the paper: a fixed, larger σ weighs the prior
     more — on the image pendulum it gives two clean arcs where a learned σ (→ 0.03) curls and
     crosses them (measured, see configs/pendulum.yaml)."""
+    init: Literal["random", "pca"] = "random"
+    """How the encoder and decoder mean start. ``random``: PyTorch's default initialisation (the
+    paper). ``pca``: first fitted for ``init_steps`` to the data's top-d principal components,
+    whitened (`geoal.model.training.pca_init`: the encoder mean regresses the scores, the decoder
+    mean maps the scores back to the data). Not in the paper: the image pendulum's PCA plane is
+    already the paper's ring of two arcs, and the IWAE refines that layout where from a random
+    start it curls each arc (measured, see configs/pendulum.yaml)."""
+    init_steps: PositiveInt = 1000
+    """Adam steps of the ``pca`` initialisation (batches of ``batch_size``)."""
+    init_lr: PositiveFloat = 1e-3
+    """Learning rate of the ``pca`` initialisation."""
+    restarts: PositiveInt = 1
+    """Trainings from different seeds (the first from the run's seed, the rest derived); the one
+    with the highest IWAE bound over the training data is kept (`geoal.model.training.
+    training_bound`; a passing training before a failed one). Not in the paper: model
+    selection by the training objective, for layouts that vary from seed to seed."""
     max_retries: Annotated[int, Field(ge=0)] = 2
     """Retrainings from a derived seed when a training fails (see failure_mse_ratio)."""
     failure_mse_ratio: PositiveFloat = 0.5
@@ -204,6 +220,20 @@ class CalibrationConfig(Strict):
     """Relative tolerance on |max‖J_σ‖ − max‖J_μ‖| / max‖J_μ‖."""
     max_bisections: PositiveInt = 100
     """Bisection steps (in log α) after the scan."""
+    threshold: Literal["mean_std", "quantile"] = "mean_std"
+    """How τ is read off the MF over the training latents. ``mean_std``: mean + std (the paper's
+    Section methods-threshold). ``quantile``: their ``threshold_quantile`` quantile
+    (`geoal.acquisition.quantile_threshold`). Not in the paper: a stream decision compares the
+    *maximum* of 1 024 MF samples along a geodesic with τ; mean + std sits near the 88th
+    percentile of the pendulum's heavy-tailed MF, so geodesics that stay on the data exceeded it
+    (measured, see configs/pendulum.yaml)."""
+    threshold_quantile: Annotated[float, Field(gt=0, lt=1)] = 0.999
+    """The quantile of ``threshold: quantile``."""
+    threshold_data: Literal["all", "initial"] = "all"
+    """The training latents τ is computed over. ``all``: the data the round trained on,
+    demonstrations included (the paper). ``initial``: the initial data set only — the
+    demonstrations, recorded where MF was high, do not move τ (a stream run; a pool run has no
+    demonstrations and is the same either way)."""
 
     @model_validator(mode="after")
     def _range(self) -> CalibrationConfig:
@@ -301,8 +331,15 @@ class StreamConfig(Strict):
     geodesic_graph_latents: PositiveInt = 3000
     """At most this many training latents (every n-th) enter the geodesic's graph."""
     frames: Annotated[int, Field(ge=2)] = 24
-    """Decoded frames per trajectory, equally spaced in latent arc length: the image strips and
+    """Decoded frames per trajectory (spaced as ``frame_spacing`` says): the image strips and
     the smoothness figures (largest angle jump, largest consecutive-frame distance)."""
+    frame_spacing: Literal["riemannian", "latent"] = "riemannian"
+    """Where along the geodesic the frames are decoded. ``riemannian``: equal arc length under
+    the metric G — the geodesic traversed at constant speed, as a geodesic is; frames of a
+    movement through data then change equally (a decoder that cross-fades across a gap still
+    jumps). ``latent``: equal Euclidean arc length in latent coordinates, which have no
+    geometric meaning (a densely packed stretch of data is crossed in one frame); the earlier
+    default, kept to compare (measured, README "Report: the pendulum")."""
 
 
 # ----------------------------------------------------------------------------- execution

@@ -1,5 +1,6 @@
 """One calibrated fit, shared by the pool and stream loops: train → calibrate α (eq. upal) →
-τ = mean + std of MF over the training latents (paper Section methods-threshold)."""
+τ from the MF over the training latents (the paper's mean + std, Section methods-threshold, or
+the quantile rule of `geoal.config.CalibrationConfig.threshold`)."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ from dataclasses import dataclass
 
 import torch
 
-from geoal.acquisition import threshold
+from geoal.acquisition import quantile_threshold, threshold
 from geoal.config import ExperimentConfig
 from geoal.geometry import log_magnification_factor
 from geoal.model import IWAE, calibrate_alpha, train_iwae, with_alpha
@@ -24,7 +25,9 @@ class Fit:
     """(N, d) encoder means of the training data."""
     metrics: dict[str, float]
     """The round's scalars: train_neg_bound, train_recon_mse, tau, alpha, alpha_residual,
-    n_train, train_seconds, attempts, training_failed (a pool round prepends its test errors)."""
+    n_train, train_seconds, attempts, training_failed, restart_kept, tau_mean_std (the paper's
+    τ over all training latents, whatever rule gave tau; a pool round prepends its test
+    errors)."""
 
     @property
     def tau(self) -> float:
@@ -32,24 +35,41 @@ class Fit:
         return self.metrics["tau"]
 
 
-def fit(cfg: ExperimentConfig, x: torch.Tensor, seed: int, init: IWAE | None = None) -> Fit:
-    """Train on ``x`` (N, D) from ``seed`` (or warm-started from ``init``), calibrate α, τ."""
+def fit(cfg: ExperimentConfig, x: torch.Tensor, seed: int, init: IWAE | None = None,
+        n_initial: int | None = None) -> Fit:
+    """Train on ``x`` (N, D) from ``seed`` (or warm-started from ``init``), calibrate α, τ.
+
+    ``n_initial``: the first rows of ``x`` that are the initial data set (the rest are
+    demonstrations); ``calibration.threshold_data: initial`` computes τ over those only."""
     result = train_iwae(cfg, x, seed=seed, init=init)
     z = result.model.encoder_means(x)  # (N, d)
     calib = calibrate_alpha(result.model, z, cfg.calibration)
     model = with_alpha(result.model, calib.alpha)
-    with torch.no_grad():
-        tau = threshold(log_magnification_factor(model.embedding, z).exp())
+    tau, tau_mean_std = tau_of(model, z, cfg, n_initial)
     history = result.history
     metrics = {
         "train_neg_bound": history[-1]["neg_bound"] if history else float("nan"),
         "train_recon_mse": result.recon_mse,
         "tau": tau,
+        "tau_mean_std": tau_mean_std,
         "alpha": calib.alpha,
         "alpha_residual": calib.residual,
         "n_train": float(len(z)),
         "train_seconds": result.seconds,
         "attempts": float(result.attempts),
         "training_failed": float(result.failed),
+        "restart_kept": float(result.restart),
     }
     return Fit(model, z, metrics)
+
+
+@torch.no_grad()
+def tau_of(model: IWAE, z: torch.Tensor, cfg: ExperimentConfig, n_initial: int | None = None,
+           ) -> tuple[float, float]:
+    """(τ by ``cfg.calibration``'s rule, the paper's mean + std over all of ``z``) for ``model``
+    and its training latents ``z`` (N, d), the first ``n_initial`` of them the initial data."""
+    c = cfg.calibration
+    mf = log_magnification_factor(model.embedding, z).exp()  # (N,)
+    ref = mf[:n_initial] if c.threshold_data == "initial" and n_initial else mf
+    tau = threshold(ref) if c.threshold == "mean_std" else quantile_threshold(ref, c.threshold_quantile)
+    return tau, threshold(mf)

@@ -38,7 +38,14 @@ from geoal import stop
 from geoal.config import ExperimentConfig, StreamConfig
 from geoal.errors import CheckpointError
 from geoal.fit import Fit, fit
-from geoal.geometry import Geodesic, GeodesicOptions, LatentGraph, geodesic, resample
+from geoal.geometry import (
+    Geodesic,
+    GeodesicOptions,
+    LatentGraph,
+    constant_speed,
+    geodesic,
+    resample,
+)
 from geoal.oracle import Demonstration, Oracle
 from geoal.seeding import derive_seed
 from geoal.store import RunStore, write_npz
@@ -90,7 +97,7 @@ class Trajectory:
     tau: float
     """The round's threshold."""
     frame_t: np.ndarray
-    """(F,) fractions of latent arc length of the decoded frames."""
+    """(F,) fractions of latent arc length of the decoded frames (`frame_points`)."""
     frames: np.ndarray
     """(F, D) decoder means at the frames."""
     frame_mf: np.ndarray
@@ -154,6 +161,16 @@ def decide(fit_: Fit, z0: torch.Tensor, z1: torch.Tensor, cfg: StreamConfig,
                     options=_options(cfg), graph=graph)
 
 
+def frame_points(g: Geodesic, f, cfg: StreamConfig) -> tuple[torch.Tensor, np.ndarray]:
+    """Where a trajectory's ``cfg.frames`` frames are decoded (``cfg.frame_spacing``): (F, d)
+    latents and (F,) their fractions of the geodesic's latent arc length."""
+    if cfg.frame_spacing == "latent":
+        return resample(g.points, cfg.frames), np.linspace(0.0, 1.0, cfg.frames)
+    dense = resample(g.points, _options(cfg).mf_points)  # (M, d): chords short against MF changes
+    points, t = constant_speed(dense, cfg.frames, f)
+    return points, t.numpy()
+
+
 def trajectories(fit_: Fit, oracle: Oracle, cfg: StreamConfig,
                  shown: Sequence[Demonstration] = ()) -> list[Trajectory]:
     """Geodesics between the anchors' latents under ``fit_``'s model, MF along them (paper eq.
@@ -165,10 +182,9 @@ def trajectories(fit_: Fit, oracle: Oracle, cfg: StreamConfig,
     for pair in pairs(len(anchors), cfg.cyclic):
         stop.check()  # a geodesic takes up to seconds
         g = decide(fit_, anchors[pair.i], anchors[pair.j], cfg, graph)
-        points = resample(g.points, cfg.frames)  # (F, d), equal latent arc length
+        points, frame_t = frame_points(g, model.embedding, cfg)  # (F, d), (F,)
         with torch.no_grad():
             frames = model.decoder_mean(points).numpy()  # (F, D)
-        frame_t = np.linspace(0.0, 1.0, cfg.frames)
         frame_mf = np.interp(frame_t, g.t.numpy(), g.mf.numpy())
         out.append(Trajectory(pair, g, fit_.tau, frame_t, frames, frame_mf,
                               oracle.measure(frames, shown)))
@@ -294,7 +310,7 @@ def stream_round(cfg: ExperimentConfig, x0: np.ndarray, oracle: Oracle, store: R
     if store.has_fit(r):  # saved before an interruption
         fitted = store.load_fit(r, x)
     else:  # every round trains from the same seed: rounds differ only by their data
-        fitted = fit(cfg, x, seed)
+        fitted = fit(cfg, x, seed, n_initial=len(x0))
         store.save_fit(r, fitted)
     trajs = trajectories(fitted, oracle, scfg, [d.demo for d in shown])
     exceeding = [k for k, t in enumerate(trajs) if t.exceeds]

@@ -8,7 +8,7 @@ import pytest
 import torch
 from torch.autograd.functional import jacobian as autograd_jacobian
 
-from geoal.acquisition import threshold
+from geoal.acquisition import quantile_threshold, threshold
 from geoal.geometry import (
     GeodesicError,
     GeodesicOptions,
@@ -251,3 +251,49 @@ def test_the_embeddings_forward_mode_jacobian_equals_jacfwd(decoder, activation,
     else:  # a global σ does not depend on z
         assert float(exact[:, 7:].abs().max()) == 0.0
     torch.testing.assert_close(exact, reference, rtol=0, atol=1e-10)
+
+
+def test_quantile_threshold_is_the_datas_quantile():
+    mf = torch.arange(1.0, 1002.0)  # 1 … 1001: the q-quantile is 1 + 1000 q exactly
+    assert quantile_threshold(mf, 0.999) == pytest.approx(1000.0)
+    assert quantile_threshold(mf, 0.5) == pytest.approx(501.0)
+    with pytest.raises(ValueError):
+        quantile_threshold(torch.tensor([1.0, float("nan")]), 0.5)
+
+
+def test_tau_of_follows_the_calibration_rule_and_data(trained_toy):
+    from geoal.config import CalibrationConfig
+    from geoal.fit import tau_of
+    from tests.conftest import tiny_config
+
+    result, x = trained_toy
+    model, z = result.model, result.model.encoder_means(x)
+    mf = log_magnification_factor(model.embedding, z).exp()
+    cfg = tiny_config()
+    assert tau_of(model, z, cfg) == pytest.approx((threshold(mf), threshold(mf)))
+    cfg = cfg.model_copy(update={"calibration": CalibrationConfig(
+        threshold="quantile", threshold_quantile=0.99, threshold_data="initial")})
+    tau, paper = tau_of(model, z, cfg, n_initial=300)  # the first 300 rows are "the initial data"
+    assert tau == pytest.approx(float(torch.quantile(mf[:300].double(), 0.99)))
+    assert paper == pytest.approx(threshold(mf))  # the paper's τ is always over all latents
+    assert tau != pytest.approx(float(torch.quantile(mf.double(), 0.99)))
+
+
+def test_constant_speed_equalises_the_length_under_the_map():
+    from geoal.geometry import constant_speed
+
+    scale = torch.tensor([1.0, 3.0], dtype=torch.float64)
+
+    def f(z):  # a linear map: lengths along z2 count 3×
+        return z * scale
+
+    # an L: (0,0) → (1,0) (length 1 under f) → (1,1) (length 3), densely sampled
+    leg = torch.linspace(0, 1, 201, dtype=torch.float64)
+    curve = torch.cat([torch.stack([leg, 0 * leg], 1), torch.stack([1 + 0 * leg[1:], leg[1:]], 1)])
+    points, t = constant_speed(curve, 5, f)  # lengths 0, 1, 2, 3, 4 under f
+    expected = torch.tensor([[0, 0], [1, 0], [1, 1 / 3], [1, 2 / 3], [1, 1]], dtype=torch.float64)
+    torch.testing.assert_close(points, expected, atol=1e-12, rtol=0)
+    torch.testing.assert_close(t, torch.tensor([0, 0.5, 0.5 + 1 / 6, 0.5 + 1 / 3, 1.0],
+                                               dtype=torch.float64), atol=1e-12, rtol=0)
+    steps = (f(points[1:]) - f(points[:-1])).norm(dim=-1)
+    torch.testing.assert_close(steps, torch.ones(4, dtype=torch.float64), atol=1e-12, rtol=0)

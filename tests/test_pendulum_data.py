@@ -86,3 +86,16 @@ def test_oracle_stays_inside_the_requested_interval(t0, t1, way, lo, hi):
 def test_recover_angle_inverts_render():
     angles = np.random.default_rng(0).uniform(0, 360, 200)
     assert np.abs(angle_difference(recover_angle(render(angles)), angles)).max() <= 0.25
+
+
+def test_fold_share_sees_overlapping_arcs_and_not_a_ring():
+    from geoal.experiments.pendulum import fold_share
+
+    angles = np.random.default_rng(0).uniform(0.0, 330.0, 3000)
+    rad = np.deg2rad(angles)
+    ring = np.stack([np.cos(rad), np.sin(rad)], 1)  # nearby codes are nearby angles
+    assert fold_share(ring, angles, chunk=700) == 0.0
+    # 0–165° and 165–330° laid on the same half circle: every code's neighbours are half the
+    # other arc's, 165° away
+    folded = np.stack([np.cos(np.deg2rad(angles % 165.0)), np.sin(np.deg2rad(angles % 165.0))], 1)
+    assert 0.35 < fold_share(folded, angles, chunk=700) < 0.65

@@ -202,3 +202,29 @@ def test_decide_repeats_the_runs_own_decisions_and_refuses_bad_input(pendulum_ru
         assert message in err and len(err.strip().splitlines()) == 1, err
     assert cli.main(["decide", "0" * 32, "--pair", "A1A2"]) == 2
     assert "no stream run" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_pendulum_quick_round_zero_is_the_papers_before():
+    """configs/pendulum-quick.yaml, seed 0, round 0 (≈ 1 min): the latent has no folds, only the
+    gap-crossing pairs A2→A3 and A4→A1 exceed τ, and the pairs inside a range decode as smooth
+    movements (the paper's Figs. pendulum_*_before_active; README "Report: the pendulum")."""
+    import torch
+
+    from geoal.config import load_config
+    from geoal.experiments import experiment
+    from geoal.experiments.pendulum import fold_share
+    from geoal.fit import fit
+    from geoal.stream import trajectories
+
+    cfg = load_config(Path(__file__).parents[1] / "configs" / "pendulum-quick.yaml")
+    exp = experiment(cfg)
+    x = torch.as_tensor(exp.initial_data(), dtype=torch.float32)
+    result = fit(cfg, x, cfg.seed)
+    assert fold_share(result.latents.numpy(), exp.images.angles) < 0.01
+    trajs = {t.name: t for t in trajectories(result, exp.oracle, cfg.stream)}
+    assert {n for n, t in trajs.items() if t.exceeds} == {"A2A3", "A4A1"}
+    for name in ("A1A2", "A3A4"):
+        assert trajs[name].metrics["max_angle_jump"] <= 10.0
+    for name in ("A2A3", "A4A1"):  # a gap is crossed by a jump, not a rotation
+        assert trajs[name].metrics["max_angle_jump"] > 20.0

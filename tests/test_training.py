@@ -114,3 +114,56 @@ def test_a_stop_request_ends_training_at_its_next_step(toy_data):
     finally:
         stop.clear()
     assert not stop.requested()
+
+
+def test_pca_scores_recover_a_linear_plane():
+    from geoal.model.training import pca_scores
+
+    g = torch.Generator().manual_seed(0)
+    p = torch.randn(2000, 2, generator=g) * torch.tensor([3.0, 1.0])  # two distinct variances
+    basis, _ = torch.linalg.qr(torch.randn(10, 2, generator=g))  # (10, 2) orthonormal
+    x = p @ basis.T + 5.0 + 1e-3 * torch.randn(2000, 10, generator=g)
+    s = pca_scores(x, 2)
+    assert torch.allclose(s.std(0), torch.ones(2), atol=1e-4)  # whitened, like the prior
+    for k in range(2):  # each score is its generating coordinate, up to sign and scale
+        corr = torch.corrcoef(torch.stack([s[:, k], p[:, k]]))[0, 1]
+        assert abs(float(corr)) > 0.9999
+
+
+def test_pca_init_starts_the_encoder_on_the_principal_plane(toy_data):
+    import lightning as L
+
+    from geoal.model import IWAE
+    from geoal.model.training import pca_init, pca_scores
+
+    x = torch.as_tensor(toy_data.train)
+    cfg = tiny_config(init="pca", init_steps=400)
+    torch.manual_seed(0)
+    model = IWAE(cfg.model)
+    target = pca_scores(x, 2)
+    before = float(((model.encoder_means(x) - target) ** 2).mean())
+    history: list[dict] = []
+    pca_init(model, cfg.train, x, 0, history, L.Fabric(accelerator="cpu", devices=1))
+    after = float(((model.encoder_means(x) - target) ** 2).mean())
+    assert after < 0.05 * before and after < 0.05  # unit-variance scores: 5 % of their variance
+    assert history and history[0]["phase"] == "init"
+    with torch.no_grad():
+        recon = float(((model.decoder_mean(target) - x) ** 2).mean())
+    assert recon < 0.5 * float(x.var(0).mean())  # the decoder mean inverts the scores
+
+
+def test_restarts_keep_the_training_with_the_highest_bound(toy_data):
+    from geoal.model.training import training_bound
+
+    x = torch.as_tensor(toy_data.train)
+    cfg = tiny_config(restarts=2)
+    result = train_iwae(cfg, x, seed=3)
+    assert len(result.restart_bounds) == 2 and result.restart_bounds[0] != result.restart_bounds[1]
+    assert result.restart == max(range(2), key=lambda r: result.restart_bounds[r])
+    # the kept model is the one that scored that bound (same noise for every restart)
+    kept = training_bound(result.model, x, cfg.train.n_importance, 3)
+    assert kept == pytest.approx(max(result.restart_bounds), rel=1e-5)
+    single = train_iwae(tiny_config(), x, seed=3)  # restart 0 is the single training
+    assert training_bound(single.model, x, cfg.train.n_importance, 3) == pytest.approx(
+        result.restart_bounds[0], rel=1e-6)
+    assert single.restart == 0 and len(single.restart_bounds) == 1

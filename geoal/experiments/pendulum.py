@@ -5,7 +5,8 @@
 Per round (`round_figures`): latent_mf.png (log MF, latents coloured by true angle, the
 geodesics, A1…A4), strips.png (decoded frames along each geodesic, the exceeding stretch
 outlined), mf_profiles.png (MF along each geodesic with τ). The oracle's figures per pair:
-``max_angle_jump`` and ``max_frame_distance`` (`PendulumOracle.measure`).
+``max_angle_jump`` and ``max_frame_distance`` (`PendulumOracle.measure`); per round
+``fold_share`` (`fold_share`).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from functools import cached_property
 from typing import Annotated, Literal
 
 import numpy as np
+import torch
 from pydantic import Field, model_validator
 
 from geoal import plots
@@ -65,6 +67,26 @@ class PendulumOracle(Oracle):
         jumps = np.abs(angle_difference(angles[1:], angles[:-1]))
         steps = np.linalg.norm(np.diff(frames, axis=0), axis=1)
         return {"max_angle_jump": float(jumps.max()), "max_frame_distance": float(steps.max())}
+
+
+def fold_share(latents: np.ndarray, angles: np.ndarray, k: int = 10, max_diff: float = 10.0,
+               chunk: int = 2048) -> float:
+    """How much the latent folds: over all training latents, the share of their k nearest
+    latent neighbours (Euclidean, self excluded) whose true angle differs by more than
+    ``max_diff`` degrees. 0 for a latent in which nearby codes are nearby angles.
+
+    Args:
+        latents: (N, d) encoder means; angles: (N,) true angles in degrees; N > k.
+    """
+    z = torch.as_tensor(latents, dtype=torch.float32)
+    far = 0
+    for start in range(0, len(z), chunk):
+        d = torch.cdist(z[start:start + chunk], z)  # (C, N)
+        d[torch.arange(len(d)), torch.arange(start, start + len(d))] = float("inf")
+        nn = d.topk(k, largest=False).indices.numpy()  # (C, k)
+        diff = np.abs(angle_difference(angles[nn], angles[start:start + len(d), None]))
+        far += int((diff > max_diff).sum())
+    return far / (len(z) * k)
 
 
 @register
@@ -120,10 +142,18 @@ class Pendulum(StreamExperiment):
     def make_oracle(self) -> PendulumOracle:
         return PendulumOracle(self.cfg.data.anchors, self.cfg.data.pixel_noise)
 
+    def trained_angles(self, record) -> np.ndarray:
+        """(N,) true angles of the round's training data: the images', then the demonstrations'."""
+        return np.concatenate([self.images.angles, *(d.demo.states[:, 0] for d in record.trained_on)])
+
+    def round_metrics(self, record) -> dict[str, float]:
+        """``fold_share``: `fold_share` of the round's training latents (k = 10, 10°)."""
+        return {"fold_share": fold_share(record.fit.latents.numpy(), self.trained_angles(record))}
+
     def round_figures(self, record) -> dict:
         """The paper's three pendulum figures for one round (module docstring)."""
         cfg, model, z = self.cfg, record.fit.model, record.fit.latents
-        angles = np.concatenate([self.images.angles, *(d.demo.states[:, 0] for d in record.trained_on)])
+        angles = self.trained_angles(record)
         trajs = record.trajectories
         tag = f"round {record.round}, τ = {record.fit.tau:.3g}"
         return {

@@ -3,12 +3,18 @@
 Imports torch only (and scipy for the graph solver). Public API (stable names, see docs/ARCHITECTURE.md):
     jacobian, metric_tensor, log_magnification_factor, magnification_factor,
     log_mf_grid                                                               (metric.py)
-    curve_length, curve_energy, resample                                      (curve.py)
+    curve_length, curve_energy, resample, constant_speed                      (curve.py)
     geodesic, Geodesic, GeodesicOptions, GeodesicError                        (geodesic.py)
     LatentGraph                                                               (graph.py)
 """
 
-from geoal.geometry.curve import curve_energy, curve_length, resample, straight_line
+from geoal.geometry.curve import (
+    constant_speed,
+    curve_energy,
+    curve_length,
+    resample,
+    straight_line,
+)
 from geoal.geometry.geodesic import Geodesic, GeodesicError, GeodesicOptions, geodesic
 from geoal.geometry.graph import LatentGraph
 from geoal.geometry.metric import (
@@ -30,6 +36,7 @@ __all__ = [
     "curve_length",
     "curve_energy",
     "resample",
+    "constant_speed",
     "straight_line",
     "geodesic",
     "Geodesic",

@@ -48,18 +48,48 @@ def resample(points: torch.Tensor, n: int, f: Map | None = None) -> torch.Tensor
     """
     with torch.no_grad():
         seg = segment_lengths(f, points) if f is not None else (points[1:] - points[:-1]).norm(dim=-1)
-    seg = seg.to(points.dtype)
+    return _equal_spacing(points, n, seg.to(points.dtype))[0]
+
+
+def _equal_spacing(points: torch.Tensor, n: int, seg: torch.Tensor):
+    """n points equally spaced in the cumulative ``seg`` (T − 1,) along ``points`` (T, d):
+    the points (n, d), and for each the segment it lies on (its end index, (n,)) and where on
+    it (0 … 1, (n,))."""
     cum = torch.cat([seg.new_zeros(1), seg.cumsum(0)])  # (T,)
     total = cum[-1]
     if total <= 0:
-        return points[:1].expand(n, -1).clone()
+        return points[:1].expand(n, -1).clone(), torch.ones(n, dtype=torch.long), seg.new_zeros(n)
     s = torch.linspace(0, float(total), n, dtype=points.dtype)
     idx = torch.searchsorted(cum, s, right=True).clamp(1, len(points) - 1)  # segment ends
     lo, hi = cum[idx - 1], cum[idx]
-    w = ((s - lo) / (hi - lo).clamp(min=torch.finfo(points.dtype).tiny)).unsqueeze(-1)
-    out = points[idx - 1] + w * (points[idx] - points[idx - 1])
+    w = ((s - lo) / (hi - lo).clamp(min=torch.finfo(points.dtype).tiny)).clamp(0, 1)
+    out = points[idx - 1] + w.unsqueeze(-1) * (points[idx] - points[idx - 1])
     out[0], out[-1] = points[0], points[-1]
-    return out
+    return out, idx, w
+
+
+def constant_speed(points: torch.Tensor, n: int, f: Map) -> tuple[torch.Tensor, torch.Tensor]:
+    """n points along a curve, equally spaced in its length under f — the curve traversed at
+    constant speed, as a geodesic is — and where they lie as fractions of its latent
+    (Euclidean) arc length.
+
+    Args:
+        points: (T, d) curve; each segment's length under f is its chord's, so pass a dense
+            one (e.g. `resample`d to 1 024 points).
+        n: number of output points (≥ 2); the end points are kept.
+        f: the map whose length is equalised.
+
+    Returns:
+        (n, d) points and (n,) fractions of latent arc length in [0, 1].
+    """
+    with torch.no_grad():
+        seg = segment_lengths(f, points).to(points.dtype)  # (T − 1,)
+    out, idx, w = _equal_spacing(points, n, seg)
+    step = (points[1:] - points[:-1]).norm(dim=-1)  # (T − 1,) latent lengths
+    cum = torch.cat([step.new_zeros(1), step.cumsum(0)])  # (T,)
+    t = cum[idx - 1] + w * step[idx - 1]
+    t[0], t[-1] = 0.0, cum[-1]
+    return out, t / cum[-1] if cum[-1] > 0 else torch.linspace(0, 1, n, dtype=points.dtype)
 
 
 def straight_line(z0: torch.Tensor, z1: torch.Tensor, n: int) -> torch.Tensor:

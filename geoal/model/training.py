@@ -1,5 +1,8 @@
 """Training the IWAE with Lightning: a two-phase recipe around the paper's joint update.
 
+Phase 0 (``train.init: pca`` only, not in the paper): the encoder mean regresses the data's
+whitened principal-component scores and the decoder mean maps them back (`pca_init`).
+
 Phase 1 (warm-up, not in the paper): encoder, decoder mean and a learned *global* decoder σ.
 Training the RBF head from step 0 collapses: K-means on an untrained encoder's means gives
 centres whose spread (≈0.001–0.04) is tiny against the posterior spread (≈0.3–0.85), so ψ sits
@@ -190,6 +193,10 @@ class TrainResult:
     """The Lightning precision the training ran in (``TrainConfig.precision`` resolved)."""
     device: str = "cpu"
     """The device it ran on (the model is returned on the CPU)."""
+    restart: int = 0
+    """Which of ``train.restarts`` trainings was kept (0 with a single one)."""
+    restart_bounds: list[float] = field(default_factory=list)
+    """Each restart's `training_bound` (NaN with a single training: not computed)."""
 
 
 def train_once(
@@ -219,12 +226,57 @@ def train_once(
             std = torch.full_like(std, cfg.train.warmup_std)
         model.log_std_global.copy_(std.log())
     model.log_std_global.requires_grad_(cfg.train.warmup_std is None)
+    if cfg.train.init == "pca":  # deviation (named in TrainConfig.init)
+        pca_init(model, cfg.train, x_train, seed, history, fabric)
     if cfg.train.warmup_steps:
         _fit(model, cfg.train, x_train, cfg.train.warmup_steps, seed, "warmup", history, fabric)
     model.log_std_global.requires_grad_(True)
     model.switch_to_rbf(x_train, seed=seed)
     _fit_rbf_phase(model, cfg.train, x_train, seed, history, fabric)
     return model.eval(), history
+
+
+def pca_scores(x: torch.Tensor, d: int) -> torch.Tensor:
+    """The data's top-d principal-component scores, each scaled to unit variance (the prior's):
+    (N, D) → (N, d). Signs follow the SVD (deterministic for given data)."""
+    xc = x - x.mean(0)
+    _, _, vh = torch.linalg.svd(xc, full_matrices=False)  # vh (min(N, D), D)
+    p = xc @ vh[:d].T  # (N, d)
+    return p / p.std(0).clamp(min=1e-12)
+
+
+def pca_init(
+    model: IWAE, cfg: TrainConfig, x_train: torch.Tensor, seed: int, history: list[dict],
+    fabric: L.Fabric,
+) -> None:
+    """Phase 0 of ``init: pca`` (a deviation, named in `TrainConfig.init`): ``init_steps`` Adam
+    steps on ‖m(x) − p(x)‖² + ‖μ(p(x)) − x‖² per point, p = `pca_scores`, so the encoder mean
+    starts on the principal plane and the decoder mean inverts it. The variances are untouched.
+    The epoch-mean loss is appended to ``history`` (phase ``init``)."""
+    p = pca_scores(x_train.float(), model.cfg.z_dim)  # (N, d)
+    xp = torch.cat([x_train, p.to(x_train.dtype)], dim=1)  # (N, D + d): one batch index for both
+    params = [*model.encoder.parameters(), *model.decoder_mean.parameters()]
+    opt = torch.optim.Adam(params, lr=cfg.init_lr, fused=True)
+    batches = Batches(xp, cfg.batch_size, torch.Generator().manual_seed(derive_seed(seed, "loader", "init")))
+    dim = x_train.shape[1]
+    total, count = torch.zeros((), device=x_train.device), 0
+    for step, b in enumerate(batches, start=1):  # b: (B, D + d)
+        x, target = b[:, :dim], b[:, dim:]
+        opt.zero_grad(set_to_none=True)
+        with fabric.autocast():
+            m = model.encode(x)[0]
+            loss = ((m - target) ** 2).sum(-1).mean() + ((model.decoder_mean(target) - x) ** 2).sum(-1).mean()
+        fabric.backward(loss)
+        opt.step()
+        total += loss.detach().float()
+        count += 1
+        if count == batches.per_epoch or step == cfg.init_steps:
+            history.append({"phase": "init", "step": step, "neg_bound": float(total / count)})
+            total.zero_()
+            count = 0
+        stop.check()
+        if step == cfg.init_steps:
+            break
 
 
 def _fit_rbf_phase(
@@ -257,6 +309,9 @@ def train_iwae(
         seed: initialisation seed; None uses ``cfg.seed``. Attempt a uses derive_seed(seed, a).
         init: warm start from this model (see `train_once`); None trains from scratch.
 
+    With ``train.restarts`` > 1, that many such trainings from derived seeds, and the one with
+    the highest `training_bound` is kept (a passing one before a failed one).
+
     Returns:
         The kept attempt (the first that passes the check, else the best), on the CPU.
     """
@@ -268,8 +323,42 @@ def train_iwae(
         logging.getLogger(name).setLevel(logging.WARNING)  # a precision banner per Fabric
     fabric = L.Fabric(accelerator=device.type, devices=1, precision=precision)
     x_train = x_train.to(fabric.device)
-    baseline = float(x_train.var(0).mean())  # MSE of predicting the data mean
     t0 = time.perf_counter()
+    runs = []  # (mse, model, history, seed, attempts, failed), bound, restart
+    for restart in range(cfg.train.restarts):  # model selection when > 1 (named in TrainConfig)
+        s = seed if restart == 0 else derive_seed(seed, "restart", restart)
+        run = _with_retries(cfg, x_train, s, init, fabric)
+        bound = (training_bound(run[1], x_train, cfg.train.n_importance, seed)
+                 if cfg.train.restarts > 1 else float("nan"))
+        runs.append((run, bound, restart))
+    # a passing training before a failed one, then the highest bound (NaN: a single training)
+    run, _, restart = min(runs, key=lambda r: (r[0][5], -r[1] if r[1] == r[1] else 0.0))
+    bounds = [b for _, b, _ in runs]
+    if cfg.train.restarts > 1:
+        log.info("restarts: training bounds %s; kept restart %d",
+                 ", ".join(f"{b:.6g}" for b in bounds), restart)
+    mse, model, history, s, attempts, failed = run
+    return TrainResult(
+        model.cpu(), s, attempts, mse, failed, time.perf_counter() - t0, history,
+        precision, device.type, restart, bounds,
+    )
+
+
+@torch.no_grad()
+def training_bound(model: IWAE, x: torch.Tensor, k: int, seed: int, chunk: int = 4096) -> float:
+    """The mean IWAE bound (paper eq. K) over the training data, K samples, noise from ``seed``
+    (every restart is scored with the same noise)."""
+    g = torch.Generator(device=x.device).manual_seed(derive_seed(seed, "bound"))
+    model = model.to(x.device)
+    total = sum(float(model.bound(part, k, g).sum()) for part in x.split(chunk))
+    return total / len(x)
+
+
+def _with_retries(cfg: ExperimentConfig, x_train: torch.Tensor, seed: int, init: IWAE | None,
+                  fabric: L.Fabric) -> tuple[float, IWAE, list[dict], int, int, bool]:
+    """One training with failure detection and deterministic retries: (reconstruction MSE,
+    model, history, seed of the kept attempt, attempts, failed)."""
+    baseline = float(x_train.var(0).mean())  # MSE of predicting the data mean
     best: tuple[float, IWAE, list[dict], int] | None = None
     attempt = 0
     for attempt in range(cfg.train.max_retries + 1):
@@ -288,8 +377,4 @@ def train_iwae(
         )
     assert best is not None
     mse, model, history, s = best
-    failed = not (mse <= cfg.train.failure_mse_ratio * baseline)
-    return TrainResult(
-        model.cpu(), s, attempt + 1, mse, failed, time.perf_counter() - t0, history,
-        precision, device.type,
-    )
+    return mse, model, history, s, attempt + 1, not (mse <= cfg.train.failure_mse_ratio * baseline)

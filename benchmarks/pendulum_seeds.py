@@ -1,0 +1,76 @@
+"""Per-seed table of pendulum stream runs: before (round 0) and after (last round) max MF / τ
+and the largest decoded angle jump per pair, the fold measure, demonstrations, rounds, and
+whether each run shows the paper's pattern.
+
+    .venv/bin/python benchmarks/pendulum_seeds.py RUN_ID [RUN_ID ...]
+
+Each RUN_ID is a parent run of `geoal run configs/pendulum*.yaml` in the MLflow store of
+``MLFLOW_TRACKING_URI`` (default: the project's), with its folder under ``GEOAL_OUTPUTS``.
+
+The pattern (issue 14, the paper's Figs. pendulum_*): *before* — only the gap-crossing pairs
+A2A3 and A4A1 exceed τ, and the pairs inside a range (A1A2, A3A4) are below τ with angle jumps
+≤ 10° per frame; *after* — all four pairs ≤ τ and ≤ 10°, and the loop stopped by itself.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import pandas as pd
+
+from geoal import settings, tracking
+from geoal.report import markdown
+
+PAIRS = ("A1A2", "A2A3", "A3A4", "A4A1")
+GAPS = ("A2A3", "A4A1")
+SMOOTH_DEG = 10.0
+
+
+def cell(row: pd.Series, pair: str) -> str:
+    return f"{row[f'max_mf_over_tau_{pair}']:.2f} ({row[f'max_angle_jump_{pair}']:.0f}°)"
+
+
+def before_ok(row: pd.Series) -> bool:
+    """Only the gap pairs above τ; the within-range pairs below τ and smooth."""
+    return all((row[f"max_mf_over_tau_{p}"] > 1) == (p in GAPS) for p in PAIRS) and all(
+        row[f"max_angle_jump_{p}"] <= SMOOTH_DEG for p in PAIRS if p not in GAPS)
+
+
+def after_ok(row: pd.Series) -> bool:
+    """Every pair at most τ and smooth."""
+    return all(row[f"max_mf_over_tau_{p}"] <= 1 and row[f"max_angle_jump_{p}"] <= SMOOTH_DEG
+               for p in PAIRS)
+
+
+def summary(run_id: str) -> dict:
+    uri = settings.mlflow_tracking_uri()
+    cfg = tracking.run_config(uri, run_id) or {}
+    folders = sorted(settings.OUTPUTS_DIR.glob(f"*/{run_id}/rounds.csv"))
+    if not folders:
+        raise SystemExit(f"pendulum_seeds: no folder of run {run_id} under {settings.OUTPUTS_DIR}")
+    rounds = pd.read_csv(folders[0])
+    first, last = rounds.iloc[0], rounds.iloc[-1]
+    stopped = int(last["n_exceeding"]) == 0  # nothing left above τ: the loop ended by itself
+    return {
+        "seed": cfg.get("seed", "?"),
+        **{f"before {p}": cell(first, p) for p in PAIRS},
+        **{f"after {p}": cell(last, p) for p in PAIRS},
+        "fold before/after": f"{first['fold_share']:.4f} / {last['fold_share']:.4f}",
+        "demos": int(last["n_demonstrations"]),
+        "retrainings": int(last["round"]),
+        "stopped itself": stopped,
+        "before ok": before_ok(first),
+        "after ok": bool(after_ok(last) and stopped),
+        "train s": round(float(rounds["train_seconds"].sum())),
+    }
+
+
+def main(run_ids: list[str]) -> None:
+    table = pd.DataFrame([summary(r) for r in run_ids])
+    print(markdown(table, digits=3))
+    print(f"\nbefore as the paper: {int(table['before ok'].sum())}/{len(table)}; "
+          f"after as the paper: {int(table['after ok'].sum())}/{len(table)}")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
