@@ -190,7 +190,8 @@ class TrainConfig(Strict):
     """Trainings from different seeds (the first from the run's seed, the rest derived); the one
     with the highest IWAE bound over the training data is kept (`geoal.model.training.
     training_bound`; a passing training before a failed one). Not in the paper: model
-    selection by the training objective, for layouts that vary from seed to seed."""
+    selection by the training objective. On the pendulum, 2 restarts changed one seed's outcome
+    of two and fixed neither (measured, README "Report: the pendulum")."""
     max_retries: Annotated[int, Field(ge=0)] = 2
     """Retrainings from a derived seed when a training fails (see failure_mse_ratio)."""
     failure_mse_ratio: PositiveFloat = 0.5
