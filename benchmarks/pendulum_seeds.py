@@ -18,8 +18,9 @@ import sys
 
 import pandas as pd
 
-from geoal import settings, tracking
+from geoal import runs, settings, tracking
 from geoal.report import markdown
+from geoal.store import RunStore
 
 PAIRS = ("A1A2", "A2A3", "A3A4", "A4A1")
 GAPS = ("A2A3", "A4A1")
@@ -45,10 +46,10 @@ def after_ok(row: pd.Series) -> bool:
 def summary(run_id: str) -> dict:
     uri = settings.mlflow_tracking_uri()
     cfg = tracking.run_config(uri, run_id) or {}
-    folders = sorted(settings.OUTPUTS_DIR.glob(f"*/{run_id}/rounds.csv"))
-    if not folders:
+    folder = runs.folder_of(settings.OUTPUTS_DIR, run_id)
+    if folder is None:
         raise SystemExit(f"pendulum_seeds: no folder of run {run_id} under {settings.OUTPUTS_DIR}")
-    rounds = pd.read_csv(folders[0])
+    rounds = RunStore(folder).table("rounds")
     first, last = rounds.iloc[0], rounds.iloc[-1]
     stopped = int(last["n_exceeding"]) == 0  # nothing left above τ: the loop ended by itself
     return {

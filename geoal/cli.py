@@ -314,6 +314,7 @@ def _decide(args: argparse.Namespace) -> int:
     import numpy as np
     import torch
 
+    from geoal import runs
     from geoal.config import ExperimentConfig
     from geoal.data import read_arrays
     from geoal.store import RunStore
@@ -325,21 +326,21 @@ def _decide(args: argparse.Namespace) -> int:
                           "X.npz (two observations), not both")
     uri = settings.mlflow_tracking_uri()
     check_store(uri)
-    folders = sorted(settings.OUTPUTS_DIR.glob(f"*/{args.run_id}/run.json"))
+    folder = runs.folder_of(settings.OUTPUTS_DIR, args.run_id)
     config = run_config(uri, args.run_id)
-    if not folders or config is None:
+    if folder is None or config is None:
         raise ConfigError(f"decide: no stream run {args.run_id} in {uri} with its folder under "
                           f"{settings.OUTPUTS_DIR}; give the parent run id `geoal run` printed")
     cfg = ExperimentConfig.model_validate(config)
-    if experiment(cfg).loop != "stream":
+    exp = experiment(cfg)
+    if exp.loop != "stream":
         raise ConfigError(f"decide: run {args.run_id} is a pool run; decisions are made in "
                           "stream runs (pendulum, panda, demos)")
-    store = RunStore(folders[0].parent)
+    store = RunStore(folder)
     data = store.arrays("data")
     if data is None:  # a run made before its data were written to data.npz
-        exp = experiment(cfg)
         data = {"initial": exp.initial_data(), "anchors": exp.oracle.anchor_observations()}
-    rounds = sorted(int(p.parent.name.split("-")[1]) for p in store.folder.glob("round-*/metrics.json"))
+    rounds = store.fitted_rounds()
     r = rounds[-1] if args.round is None and rounds else args.round
     if r is None or r not in rounds:
         raise ConfigError(f"decide: run {args.run_id} has no trained round {r} (it has: "

@@ -71,5 +71,8 @@ def tau_of(model: IWAE, z: torch.Tensor, cfg: ExperimentConfig, n_initial: int |
     c = cfg.calibration
     mf = log_magnification_factor(model.embedding, z).exp()  # (N,)
     ref = mf[:n_initial] if c.threshold_data == "initial" and n_initial else mf
-    tau = threshold(ref) if c.threshold == "mean_std" else quantile_threshold(ref, c.threshold_quantile)
-    return tau, threshold(mf)
+    paper = threshold(mf)  # paper Section methods-threshold: mean + std over the training latents
+    if c.threshold == "mean_std":
+        return (paper if ref is mf else threshold(ref)), paper
+    # deviation (named in CalibrationConfig.threshold): the quantile the path's maximum reaches
+    return quantile_threshold(ref, c.threshold_quantile), paper

@@ -142,6 +142,12 @@ def _of_key(root: Path, key: str, uri: str) -> list[tuple[Path, dict]]:
     return sorted(found, key=lambda fr: (fr[0] / RUN_FILE).stat().st_mtime, reverse=True)
 
 
+def folder_of(outputs: Path, run_id: str) -> Path | None:
+    """The folder ``outputs/<name>/<run_id>/`` of a parent run (None: no such run folder)."""
+    found = sorted(Path(outputs).glob(f"*/{run_id}/{RUN_FILE}"))
+    return found[0].parent if found else None
+
+
 def unfinished(root: Path, key: str, uri: str) -> list[Path]:
     """Folders under ``root`` with this key and store that are not finished, newest first."""
     return [f for f, rec in _of_key(root, key, uri) if rec.get("status") != "finished"]

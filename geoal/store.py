@@ -181,6 +181,11 @@ class RunStore:
         path = self.folder / f"round-{r}"
         return (path / "metrics.json").is_file() and (path / "model.pt").is_file()
 
+    def fitted_rounds(self) -> list[int]:
+        """The rounds whose fit was saved completely (`has_fit`), in order."""
+        names = (p.parent.name.removeprefix("round-") for p in self.folder.glob("round-*/metrics.json"))
+        return sorted(int(r) for r in names if r.isdigit() and self.has_fit(int(r)))
+
     def save_fit(self, r: int, fit: Fit) -> None:
         """Round r's model, then its metrics (metrics.json last: its presence means complete)."""
         folder = self.round_dir(r)

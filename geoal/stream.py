@@ -164,8 +164,9 @@ def decide(fit_: Fit, z0: torch.Tensor, z1: torch.Tensor, cfg: StreamConfig,
 def frame_points(g: Geodesic, f, cfg: StreamConfig) -> tuple[torch.Tensor, np.ndarray]:
     """Where a trajectory's ``cfg.frames`` frames are decoded (``cfg.frame_spacing``): (F, d)
     latents and (F,) their fractions of the geodesic's latent arc length."""
-    if cfg.frame_spacing == "latent":
+    if cfg.frame_spacing == "latent":  # the earlier rule, kept to compare (StreamConfig)
         return resample(g.points, cfg.frames), np.linspace(0.0, 1.0, cfg.frames)
+    # constant speed under G: the geodesic as the paper follows it (StreamConfig.frame_spacing)
     dense = resample(g.points, _options(cfg).mf_points)  # (M, d): chords short against MF changes
     points, t = constant_speed(dense, cfg.frames, f)
     return points, t.numpy()

@@ -48,9 +48,11 @@ def test_a_fit_round_trips_with_its_latents(trained_toy, tmp_path):
     model = result.model
     fit = Fit(model, model.encoder_means(x), {"tau": 1.5, "alpha": float(model.rbf.alpha), "n_train": 3.0})
     store = RunStore(tmp_path)
-    assert not store.has_fit(2)
+    assert not store.has_fit(2) and store.fitted_rounds() == []
     store.save_fit(2, fit)
-    assert store.has_fit(2)
+    store.save_fit(10, fit)
+    (store.round_dir(5) / "metrics.json").write_text("{}")  # no model.pt: not a complete fit
+    assert store.has_fit(2) and store.fitted_rounds() == [2, 10]  # numeric order, complete only
     back = store.load_fit(2, x)
     assert back.metrics == fit.metrics and back.tau == 1.5
     torch.testing.assert_close(back.latents, fit.latents, rtol=0, atol=0)

@@ -69,9 +69,9 @@ def _equal_spacing(points: torch.Tensor, n: int, seg: torch.Tensor):
 
 
 def constant_speed(points: torch.Tensor, n: int, f: Map) -> tuple[torch.Tensor, torch.Tensor]:
-    """n points along a curve, equally spaced in its length under f — the curve traversed at
-    constant speed, as a geodesic is — and where they lie as fractions of its latent
-    (Euclidean) arc length.
+    """n points along a curve, equally spaced in its length under f (the discretised length of
+    paper eq. length_final) — the curve traversed at constant speed, as a geodesic is — and
+    where they lie as fractions of its latent (Euclidean) arc length.
 
     Args:
         points: (T, d) curve; each segment's length under f is its chord's, so pass a dense

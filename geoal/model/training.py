@@ -30,7 +30,8 @@ import logging
 import os
 import sys
 import time
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
 
 import lightning as L
 import torch
@@ -128,16 +129,26 @@ def _fit(
     phase: str,
     history: list[dict],
     fabric: L.Fabric,
+    loss_fn: Callable[[torch.Tensor], torch.Tensor] | None = None,
+    lr: float | None = None,
+    decay: bool = True,
 ) -> None:
     """One phase: ``steps`` Adam steps on the negative bound (paper eq. K) under ``fabric``'s
     precision, the learning-rate schedule, the RBF centre refresh every n steps (phase 2), and
-    the epoch-mean negative bound appended to ``history``."""
+    the epoch-mean loss appended to ``history`` (key ``neg_bound``).
+
+    ``loss_fn`` (a batch of rows of ``x_train`` → scalar) replaces the negative bound, ``lr``
+    the config's rate, and ``decay=False`` keeps the rate constant (phase 0, `pca_init`)."""
     params = [p for p in model.parameters() if p.requires_grad]
     # fused: one kernel for all parameters (0.8–1.5 ms per toy step less than foreach, 2 cores)
-    opt = torch.optim.Adam(params, lr=cfg.lr, fused=True)
+    opt = torch.optim.Adam(params, lr=cfg.lr if lr is None else lr, fused=True)
+    decay_fraction = cfg.lr_decay_fraction if decay else 0.0
     sched = torch.optim.lr_scheduler.LambdaLR(
-        opt, lambda s: lr_factor(s, steps, cfg.lr_decay_fraction, cfg.lr_final_factor)
+        opt, lambda s: lr_factor(s, steps, decay_fraction, cfg.lr_final_factor)
     )
+    if loss_fn is None:
+        def loss_fn(x):  # x: (B, D)
+            return -model.bound(x, cfg.n_importance).mean()
     batches = Batches(
         x_train, cfg.batch_size, torch.Generator().manual_seed(derive_seed(seed, "loader", phase))
     )
@@ -149,7 +160,7 @@ def _fit(
         for step, x in enumerate(batches, start=1):  # x: (B, D)
             opt.zero_grad(set_to_none=True)
             with fabric.autocast():
-                loss = -model.bound(x, cfg.n_importance).mean()
+                loss = loss_fn(x)
             fabric.backward(loss)
             opt.step()
             sched.step()
@@ -250,33 +261,21 @@ def pca_init(
     fabric: L.Fabric,
 ) -> None:
     """Phase 0 of ``init: pca`` (a deviation, named in `TrainConfig.init`): ``init_steps`` Adam
-    steps on ‖m(x) − p(x)‖² + ‖μ(p(x)) − x‖² per point, p = `pca_scores`, so the encoder mean
-    starts on the principal plane and the decoder mean inverts it. The variances are untouched.
-    The epoch-mean loss is appended to ``history`` (phase ``init``)."""
+    steps at the constant rate ``init_lr`` on ‖m(x) − p(x)‖² + ‖μ(p(x)) − x‖² per point,
+    p = `pca_scores`, so the encoder mean starts on the principal plane and the decoder mean
+    inverts it. The variances get no gradient. The epoch-mean loss goes to ``history`` (phase
+    ``init``)."""
     p = pca_scores(x_train.float(), model.cfg.z_dim)  # (N, d)
     xp = torch.cat([x_train, p.to(x_train.dtype)], dim=1)  # (N, D + d): one batch index for both
-    params = [*model.encoder.parameters(), *model.decoder_mean.parameters()]
-    opt = torch.optim.Adam(params, lr=cfg.init_lr, fused=True)
-    batches = Batches(xp, cfg.batch_size, torch.Generator().manual_seed(derive_seed(seed, "loader", "init")))
     dim = x_train.shape[1]
-    total, count = torch.zeros((), device=x_train.device), 0
-    for step, b in enumerate(batches, start=1):  # b: (B, D + d)
+
+    def loss(b: torch.Tensor) -> torch.Tensor:  # b: (B, D + d)
         x, target = b[:, :dim], b[:, dim:]
-        opt.zero_grad(set_to_none=True)
-        with fabric.autocast():
-            m = model.encode(x)[0]
-            loss = ((m - target) ** 2).sum(-1).mean() + ((model.decoder_mean(target) - x) ** 2).sum(-1).mean()
-        fabric.backward(loss)
-        opt.step()
-        total += loss.detach().float()
-        count += 1
-        if count == batches.per_epoch or step == cfg.init_steps:
-            history.append({"phase": "init", "step": step, "neg_bound": float(total / count)})
-            total.zero_()
-            count = 0
-        stop.check()
-        if step == cfg.init_steps:
-            break
+        m = model.encode(x)[0]  # (B, d)
+        return ((m - target) ** 2).sum(-1).mean() + ((model.decoder_mean(target) - x) ** 2).sum(-1).mean()
+
+    _fit(model, cfg, xp, cfg.init_steps, seed, "init", history, fabric, loss_fn=loss,
+         lr=cfg.init_lr, decay=False)
 
 
 def _fit_rbf_phase(
@@ -324,24 +323,20 @@ def train_iwae(
     fabric = L.Fabric(accelerator=device.type, devices=1, precision=precision)
     x_train = x_train.to(fabric.device)
     t0 = time.perf_counter()
-    runs = []  # (mse, model, history, seed, attempts, failed), bound, restart
+    results, bounds = [], []
     for restart in range(cfg.train.restarts):  # model selection when > 1 (named in TrainConfig)
         s = seed if restart == 0 else derive_seed(seed, "restart", restart)
-        run = _with_retries(cfg, x_train, s, init, fabric)
-        bound = (training_bound(run[1], x_train, cfg.train.n_importance, seed)
-                 if cfg.train.restarts > 1 else float("nan"))
-        runs.append((run, bound, restart))
-    # a passing training before a failed one, then the highest bound (NaN: a single training)
-    run, _, restart = min(runs, key=lambda r: (r[0][5], -r[1] if r[1] == r[1] else 0.0))
-    bounds = [b for _, b, _ in runs]
+        results.append(_with_retries(cfg, x_train, s, init, fabric))
+        bounds.append(training_bound(results[-1].model, x_train, cfg.train.n_importance, seed)
+                      if cfg.train.restarts > 1 else float("nan"))
+    # a passing training before a failed one, then the highest bound (one training: no choice)
+    kept = min(range(len(results)), key=lambda i: (results[i].failed, -bounds[i]))
     if cfg.train.restarts > 1:
         log.info("restarts: training bounds %s; kept restart %d",
-                 ", ".join(f"{b:.6g}" for b in bounds), restart)
-    mse, model, history, s, attempts, failed = run
-    return TrainResult(
-        model.cpu(), s, attempts, mse, failed, time.perf_counter() - t0, history,
-        precision, device.type, restart, bounds,
-    )
+                 ", ".join(f"{b:.6g}" for b in bounds), kept)
+    best = results[kept]
+    return replace(best, model=best.model.cpu(), seconds=time.perf_counter() - t0,
+                   precision=precision, device=device.type, restart=kept, restart_bounds=bounds)
 
 
 @torch.no_grad()
@@ -355,9 +350,9 @@ def training_bound(model: IWAE, x: torch.Tensor, k: int, seed: int, chunk: int =
 
 
 def _with_retries(cfg: ExperimentConfig, x_train: torch.Tensor, seed: int, init: IWAE | None,
-                  fabric: L.Fabric) -> tuple[float, IWAE, list[dict], int, int, bool]:
-    """One training with failure detection and deterministic retries: (reconstruction MSE,
-    model, history, seed of the kept attempt, attempts, failed)."""
+                  fabric: L.Fabric) -> TrainResult:
+    """One training with failure detection and deterministic retries (the model still on
+    ``fabric``'s device; `train_iwae` fills in the time, precision, device and restart)."""
     baseline = float(x_train.var(0).mean())  # MSE of predicting the data mean
     best: tuple[float, IWAE, list[dict], int] | None = None
     attempt = 0
@@ -377,4 +372,5 @@ def _with_retries(cfg: ExperimentConfig, x_train: torch.Tensor, seed: int, init:
         )
     assert best is not None
     mse, model, history, s = best
-    return mse, model, history, s, attempt + 1, not (mse <= cfg.train.failure_mse_ratio * baseline)
+    failed = not (mse <= cfg.train.failure_mse_ratio * baseline)
+    return TrainResult(model, s, attempt + 1, mse, failed, 0.0, history)
