@@ -62,3 +62,29 @@ def stream_fit(name: str):
         p.requires_grad_(False)
     anchors = result.model.encoder_means(torch.as_tensor(exp.oracle.anchor_observations()))
     return cfg, result, anchors
+
+
+def run_rounds(run_id: str, script: str):
+    """A stream run's config (dict) and rounds table, from the MLflow store of
+    ``MLFLOW_TRACKING_URI`` and the run's folder under ``GEOAL_OUTPUTS``; exits naming the run
+    when its folder is missing."""
+    from geoal import runs, tracking
+    from geoal.store import RunStore
+
+    cfg = tracking.run_config(settings.mlflow_tracking_uri(), run_id) or {}
+    folder = runs.folder_of(settings.OUTPUTS_DIR, run_id)
+    if folder is None:
+        raise SystemExit(f"{script}: no folder of run {run_id} under {settings.OUTPUTS_DIR}")
+    return cfg, RunStore(folder).table("rounds")
+
+
+def seed_table(rows: list[dict]) -> None:
+    """Print per-seed rows (each with ``before ok`` and ``after ok``) and the counts."""
+    import pandas as pd
+
+    from geoal.report import markdown
+
+    table = pd.DataFrame(rows)
+    print(markdown(table, digits=3))
+    print(f"\nbefore as the paper: {int(table['before ok'].sum())}/{len(table)}; "
+          f"after as the paper: {int(table['after ok'].sum())}/{len(table)}")

@@ -15,12 +15,12 @@ A2A3 and A4A1 exceed τ, and the pairs inside a range (A1A2, A3A4) are below τ 
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
 import pandas as pd
 
-from geoal import runs, settings, tracking
-from geoal.report import markdown
-from geoal.store import RunStore
+sys.path.insert(0, str(Path(__file__).parent))
+from common import run_rounds, seed_table  # noqa: E402
 
 PAIRS = ("A1A2", "A2A3", "A3A4", "A4A1")
 GAPS = ("A2A3", "A4A1")
@@ -44,12 +44,7 @@ def after_ok(row: pd.Series) -> bool:
 
 
 def summary(run_id: str) -> dict:
-    uri = settings.mlflow_tracking_uri()
-    cfg = tracking.run_config(uri, run_id) or {}
-    folder = runs.folder_of(settings.OUTPUTS_DIR, run_id)
-    if folder is None:
-        raise SystemExit(f"pendulum_seeds: no folder of run {run_id} under {settings.OUTPUTS_DIR}")
-    rounds = RunStore(folder).table("rounds")
+    cfg, rounds = run_rounds(run_id, "pendulum_seeds")
     first, last = rounds.iloc[0], rounds.iloc[-1]
     stopped = int(last["n_exceeding"]) == 0  # nothing left above τ: the loop ended by itself
     return {
@@ -67,10 +62,7 @@ def summary(run_id: str) -> dict:
 
 
 def main(run_ids: list[str]) -> None:
-    table = pd.DataFrame([summary(r) for r in run_ids])
-    print(markdown(table, digits=3))
-    print(f"\nbefore as the paper: {int(table['before ok'].sum())}/{len(table)}; "
-          f"after as the paper: {int(table['after ok'].sum())}/{len(table)}")
+    seed_table([summary(r) for r in run_ids])
 
 
 if __name__ == "__main__":

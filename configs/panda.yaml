@@ -1,6 +1,7 @@
 # The Franka Panda arm (paper Section robot_experiment, appendix table "franka"), simulated in
 # MuJoCo (geoal/data/panda.py): five reaching demonstrations per target at 1 kHz, a wall between
-# the two targets, the transition demonstrated on request.
+# the two targets, the transition demonstrated on request (five per request); decoded motions
+# are re-timed and executed in MuJoCo's dynamics.
 # The paper's table: 7 inputs (joint angles, scaled into [0.1, 0.9] by the joint limits so that
 # a softplus mean can represent them), encoder 2 tanh FC × 512, decoder 10 residual × 64 with a
 # softplus mean and RBF variance, lr 5e-4, K = 15, batch 150. Step counts are not in the paper.
@@ -11,6 +12,16 @@ data:
   kind: panda
   demos_per_target: 5
   rate_hz: 1000.0
+  # the scene (README "The Panda in MuJoCo": why it poses the paper's problem): every reaching
+  # demonstration starts low (0.25 m) and outside its target, below the 0.42 m wall, so every
+  # short way between the two clusters runs through it
+  targets: {a: [0.50, 0.35, 0.12], b: [0.50, -0.35, 0.12]}
+  obstacles: [{name: wall, centre: [0.47, 0.0, 0.21], half: [0.25, 0.02, 0.21]}]
+  start_height: 0.25
+  start_outward: -0.14  # start 0.21 m from the middle, inside the targets (+0.10, outside: README)
+  clearance: 0.12       # the transition passes this high over the wall
+  execute_seconds: 2.0  # decoded motions: minimum jerk, at least 2 s,
+  velocity_fraction: 0.5  # at most half of Franka's joint velocity limits
 model:
   z_dim: 2
   encoder_hidden: 512
@@ -30,8 +41,15 @@ train:
   rbf_phase: variance
   warmup_steps: 3000
   rbf_steps: 1000
+calibration:
+  # the pendulum's τ rule (issue 14): the 99.9th percentile of MF over the training latents. With
+  # the paper's mean + std the after-geodesic of seed 0 (quick) stayed at 2.0 × τ while already
+  # collision-free and on the demonstrations, and the loop went on to a retraining whose
+  # geodesic cut back through the wall (8.8 × τ)
+  threshold: quantile
+  threshold_quantile: 0.999
 stream:
   rounds: 3
-  demo_frames: 2001     # the transition: 2 s at 1 kHz
-  frames: 200           # decoded configurations played back along the geodesic
-  frame_spacing: latent # as the README's Panda report was measured (constant speed: issue 15)
+  demo_frames: 4001     # the transition: 4 s at 1 kHz (2 s exceeds Franka's joint velocity limits)
+  demos_per_request: 5
+  frames: 200           # decoded configurations, re-timed and executed (data.execute_seconds)

@@ -175,39 +175,55 @@ def ee_paths(
     demos: Sequence[np.ndarray],
     paths: dict[str, np.ndarray],
     colors: dict[str, str] | None = None,
-    box: tuple[np.ndarray, np.ndarray] | None = None,
+    boxes: Sequence[tuple[np.ndarray, np.ndarray]] = (),
     targets: np.ndarray | None = None,
     title: str = "End-effector paths",
+    requested: Sequence[np.ndarray] = (),
 ) -> Figure:
-    """End-effector paths in 3-D (the paper's Fig. franka_traj): demonstrations in grey, then
-    each labelled path; an obstacle box and the targets.
+    """End-effector paths (the paper's Fig. franka_traj) in 3-D and seen from the front (y–z,
+    looking along −x): demonstrations in grey (``requested`` ones dotted), then each labelled
+    path; obstacle boxes and the targets.
 
     Args:
         demos: each (T, 3) a demonstrated path.
         paths: label → (T, 3) path (e.g. before / after active learning, a baseline).
         colors: label → colour (default: the cycle).
-        box: (centre (3,), half-sizes (3,)) of an obstacle, drawn as a wireframe.
+        boxes: (centre (3,), half-sizes (3,)) of each obstacle, drawn as a wireframe / rectangle.
         targets: (K, 3) target positions.
     """
-    fig = plt.figure(figsize=(6.0, 5.0), constrained_layout=True)
-    ax = fig.add_subplot(projection="3d")
+    fig = plt.figure(figsize=(10.0, 4.6), constrained_layout=True)
+    ax = fig.add_subplot(1, 2, 1, projection="3d")
+    front = fig.add_subplot(1, 2, 2)
     for i, d in enumerate(demos):
-        ax.plot(d[:, 0], d[:, 1], d[:, 2], color="0.6", lw=0.8, label="demonstrations" if i == 0 else None)
+        label = "demonstrations" if i == 0 else None
+        ax.plot(d[:, 0], d[:, 1], d[:, 2], color="0.6", lw=0.8, label=label)
+        front.plot(d[:, 1], d[:, 2], color="0.6", lw=0.8)
+    for i, d in enumerate(requested):
+        label = "requested demonstrations" if i == 0 else None
+        ax.plot(d[:, 0], d[:, 1], d[:, 2], color="0.45", lw=0.8, ls=":", label=label)
+        front.plot(d[:, 1], d[:, 2], color="0.45", lw=0.8, ls=":")
     for i, (label, p) in enumerate(paths.items()):
         c = (colors or {}).get(label, f"C{i}")
         ls = "--" if "naive" in label else "-"
         ax.plot(p[:, 0], p[:, 1], p[:, 2], color=c, lw=2, ls=ls, label=label)
-    if box is not None:
-        c, h = np.asarray(box[0]), np.asarray(box[1])
+        front.plot(p[:, 1], p[:, 2], color=c, lw=2, ls=ls)
+    for centre, half in boxes:
+        c, h = np.asarray(centre), np.asarray(half)
         corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * h + c
         for a in range(8):
             for b in range(a + 1, 8):
                 if np.sum(corners[a] != corners[b]) == 1:  # an edge
                     ax.plot(*corners[[a, b]].T, color="tab:red", lw=1)
+        front.add_patch(plt.Rectangle((c[1] - h[1], c[2] - h[2]), 2 * h[1], 2 * h[2],
+                                      color="tab:red", alpha=0.5))
     if targets is not None:
         ax.scatter(targets[:, 0], targets[:, 1], targets[:, 2], color="tab:green", s=40, label="targets")
-    ax.set(xlabel="x (m)", ylabel="y (m)", zlabel="z (m)", title=fitted(title, fig))
+        front.scatter(targets[:, 1], targets[:, 2], color="tab:green", s=40)
+    ax.set(xlabel="x (m)", ylabel="y (m)", zlabel="z (m)")
+    front.set(xlabel="y (m), seen from the front (along −x)", ylabel="z (m)", aspect="equal")
+    front.invert_xaxis()  # seen from in front of the robot: +y on the right
     ax.legend(fontsize=7, loc="upper left")
+    fig.suptitle(fitted(title, fig))
     return fig
 
 

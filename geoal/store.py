@@ -95,12 +95,16 @@ def write_npz(path: Path, arrays: Mapping[str, np.ndarray]) -> Path:
 
 
 def save_figures(folder: Path, figures: Mapping[str, object], dpi: int = 120) -> list[Path]:
-    """Save matplotlib figures as ``folder/<name>`` (PNG) and close them; the paths, in order."""
+    """Save matplotlib figures as ``folder/<name>`` (PNG) and close them, and encoded media
+    (``bytes``, e.g. an MP4) as they are; the paths, in order."""
     import matplotlib.pyplot as plt
 
     paths = []
     for name, fig in figures.items():
         path = Path(folder) / name
+        if isinstance(fig, bytes):
+            paths.append(atomic_write(path, lambda fh, b=fig: fh.write(b)))
+            continue
         paths.append(atomic_write(path, lambda fh, f=fig: f.savefig(fh, dpi=dpi, format="png")))
         plt.close(fig)
     return paths

@@ -110,6 +110,25 @@ def test_a_stream_flow_rejects_a_latent_dimension_or_runner_it_cannot_use(store,
     assert _snapshot(tmp_path, tracker) == before
 
 
+@pytest.mark.parametrize(("setting", "needle"), [
+    ("data.targets={a: [1.3, 0.35, 0.12], b: [0.5, -0.35, 0.12]}",
+     "data.targets.a (1.3, 0.35, 0.12): out of the demonstrator's reach — its reaching demonstration ends"),
+    ("data.obstacles=[{name: wall, centre: [0.47, 0, 0.21], half: [0.25, 0.02, 0.21]}, "
+     "{name: shelf, centre: [0.5, -0.35, 0.25], half: [0.1, 0.1, 0.01]}]",
+     "data.targets.b (0.5, -0.35, 0.12): its reaching demonstration touches the shelf"),
+    ("data.clearance=0.01", "the transition a → b over the obstacles touches the wall"),
+    ("data.targets={a: [0.5, 0.35, 0.12]}", "data.targets: the Panda scene connects two targets, got 1"),
+])
+def test_a_panda_scene_the_demonstrator_cannot_serve(store, capsys, setting, needle):
+    """Unreachable targets and demonstrations that would collide: one line naming the target
+    (or the transition) and the reason, before any training; nothing written."""
+    tmp_path, tracker = store
+    before = _snapshot(tmp_path, tracker)
+    _fails(capsys, ["run", "configs/panda-quick.yaml", "--set", setting], needle)
+    assert _snapshot(tmp_path, tracker) == before
+    assert not settings.OUTPUTS_DIR.exists()
+
+
 @pytest.mark.parametrize(("uri", "needle"), [
     ("http://127.0.0.1:9", "no tracking server answers"),
     ("sqlite:////proc/geoal/mlflow.db", "cannot write under /proc"),

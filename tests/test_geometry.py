@@ -12,6 +12,7 @@ from geoal.acquisition import quantile_threshold, threshold
 from geoal.geometry import (
     GeodesicError,
     GeodesicOptions,
+    LatentGraph,
     curve_length,
     geodesic,
     jacobian,
@@ -216,6 +217,31 @@ def test_grid_and_knn_graph_joins_disconnected_islands():
     geo = geodesic(linear, left[0], right[0], latents=torch.cat([left, right]),
                    options=GeodesicOptions(graph="grid+knn", knn=3))
     expected = float(linear((right[0] - left[0]).unsqueeze(0)).norm())
+    assert geo.length == pytest.approx(expected, rel=1e-4)
+
+
+def test_grid_and_knn_graph_reaches_a_run_of_repeated_latents():
+    """A run of k + 1 or more near-identical latents (a demonstration's rest frames at 1 kHz)
+    in the middle of a grid cell whose corners hold such runs too is a k-NN island: every
+    point's k nearest are its own copies, and the nearby grid nodes' are their corner copies.
+    Each latent's edges to its 4 nearest grid nodes join it; under a linear map the path's
+    length is then the straight segment's."""
+    from geoal.geometry.graph import grid
+
+    ends = torch.tensor([[-3.0, -3.0], [3.0, 3.0]], dtype=torch.float64)  # they set the box
+    nodes, _, _, cell = grid(ends, 16, 0.25)
+    centre = nodes[(nodes - 0.1).norm(dim=1).argmin()] + cell / 2  # (2,) a cell's centre
+    corners = nodes[(nodes - centre).norm(dim=1) < cell]  # (4, 2)
+    g = torch.Generator().manual_seed(0)
+    runs = [p + 1e-9 * torch.randn(10, 2, generator=g, dtype=torch.float64)
+            for p in (*corners, centre)]
+    latents = torch.cat(runs)  # (50, 2): four runs on the corners, one in the middle
+    opts = GeodesicOptions(graph="grid+knn", knn=8, grid_size=16)
+    graph = LatentGraph.build(linear, latents, opts, ends)
+    path = graph.path(ends[0], runs[-1][0])
+    assert torch.allclose(path[-1], runs[-1][0])
+    geo = geodesic(linear, ends[0], runs[-1][0], latents=latents, options=opts)
+    expected = float(linear((runs[-1][0] - ends[0]).unsqueeze(0)).norm())
     assert geo.length == pytest.approx(expected, rel=1e-4)
 
 

@@ -23,12 +23,13 @@ from __future__ import annotations
 import importlib.util
 import logging
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
 
 import numpy as np
 
+from geoal.data.retime import Timed, rms_jerk
 from geoal.errors import DataError
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # offscreen rendering on a machine without a screen
@@ -37,16 +38,53 @@ log = logging.getLogger(__name__)
 JOINTS = tuple(f"robot:panda0_joint{i}" for i in range(1, 8))
 """The seven arm joints, base to wrist."""
 FINGERS = ("robot:panda0_finger_joint1", "robot:panda0_finger_joint2")
+FINGER_OPEN = 0.04
+"""Finger joint position (m) of an open gripper."""
 EE_SITE = "end_effector"
 ROBOT_ROOT = "panda0_link0"
-ENVIRONMENT_GEOMS = ("table", "wall")
-"""Geoms a robot contact with which counts as a collision."""
+TABLE = "table"
+VELOCITY_LIMITS = np.array([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61])
+"""Franka's joint velocity limits (rad/s), base to wrist (datasheet; the MJCF's actuator.xml
+quotes the same in comments)."""
 
-TARGETS = {"a": (0.50, 0.35, 0.12), "b": (0.50, -0.35, 0.12)}
-"""Reaching targets (end-effector positions, gripper pointing down) on either side of the wall."""
-WALL_CENTRE = (0.50, 0.0, 0.175)
-WALL_HALF = (0.22, 0.02, 0.175)
-"""The obstacle: a wall 0.35 m high between the targets, from x = 0.28 m to 0.72 m."""
+
+@dataclass(frozen=True)
+class Box:
+    """A box obstacle on the table."""
+
+    name: str
+    centre: tuple[float, float, float]
+    """Centre (m), robot frame."""
+    half: tuple[float, float, float]
+    """Half-extents (m)."""
+
+    @property
+    def top(self) -> float:
+        return self.centre[2] + self.half[2]
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Where the targets and obstacles are, and how the demonstrator moves between them."""
+
+    targets: dict[str, tuple[float, float, float]] = field(default_factory=lambda: {
+        "a": (0.50, 0.35, 0.12), "b": (0.50, -0.35, 0.12)})
+    """Reaching targets (end-effector positions, gripper pointing down); exactly two."""
+    obstacles: tuple[Box, ...] = (Box("wall", (0.47, 0.0, 0.21), (0.25, 0.02, 0.21)),)
+    """Boxes a robot contact with counts as a collision (with the table). The default: a wall
+    0.42 m high between the targets from x = 0.22 m to 0.72 m, higher than every reaching
+    demonstration, so every way from one target's demonstrations to the other's crosses it."""
+    start_height: float = 0.25
+    """Height (m) of the reaching demonstrations' start poses, on their target's side."""
+    start_outward: float = -0.14
+    """How far (m) beyond its target, away from the other target, a reaching demonstration
+    starts (negative: towards the other target)."""
+    clearance: float = 0.12
+    """How far (m) the demonstrated transition passes above the highest obstacle."""
+
+    def __post_init__(self):
+        if len(self.targets) != 2:
+            raise DataError(f"data.targets: the Panda scene has two targets, got {len(self.targets)}")
 
 
 def franka_assets() -> Path:
@@ -62,27 +100,30 @@ def franka_assets() -> Path:
     return root
 
 
-def scene_xml(root: Path) -> str:
-    """The scene: the Panda on a table, a wall between two targets (targets are sites: they
-    mark a location and never collide)."""
-    wx, wy, wz = WALL_CENTRE
-    hx, hy, hz = WALL_HALF
+def scene_xml(root: Path, layout: Layout) -> str:
+    """The scene: the Panda with its position actuators (the MJCF's actuator.xml) on a table,
+    the layout's obstacles, its targets as sites (they mark a location and never collide).
+    1 kHz steps, the demonstrations' rate; implicit damping for the joints' damping of 100."""
+    boxes = "\n".join(
+        f'    <geom name="{o.name}" type="box" pos="{" ".join(map(str, o.centre))}" '
+        f'size="{" ".join(map(str, o.half))}" rgba="0.8 0.2 0.2 1"/>' for o in layout.obstacles)
     sites = "\n".join(
         f'    <site name="target_{k}" pos="{x} {y} {z}" size="0.025" rgba="0.1 0.7 0.2 0.8"/>'
-        for k, (x, y, z) in TARGETS.items())
+        for k, (x, y, z) in layout.targets.items())
     return f"""<mujoco model="geoal-panda">
   <include file="{root}/assets.xml"/>
   <compiler meshdir="{root}/meshes"/>
-  <option timestep="0.001"/>
+  <option timestep="0.001" integrator="implicitfast"/>
   <visual><global offwidth="640" offheight="480"/></visual>
   <worldbody>
     <light pos="0.5 0 2.5" dir="0 0 -1" diffuse="0.8 0.8 0.8"/>
     <light pos="1.5 1.5 2" dir="-1 -1 -1" diffuse="0.4 0.4 0.4"/>
-    <geom name="table" type="box" pos="0.45 0 -0.0251" size="0.75 0.8 0.025" rgba="0.55 0.45 0.35 1"/>
-    <geom name="wall" type="box" pos="{wx} {wy} {wz}" size="{hx} {hy} {hz}" rgba="0.8 0.2 0.2 1"/>
+    <geom name="{TABLE}" type="box" pos="0.45 0 -0.0251" size="0.75 0.8 0.025" rgba="0.55 0.45 0.35 1"/>
+{boxes}
 {sites}
     <include file="{root}/chain.xml"/>
   </worldbody>
+  <include file="{root}/actuator.xml"/>
 </mujoco>"""
 
 
@@ -100,20 +141,34 @@ class PandaScene:
     """The MuJoCo model and a scratch state, with kinematics and collision checks.
 
     Args:
+        layout: targets and obstacles (default: `Layout()`).
         root: the Franka asset folder (default: `franka_assets`).
     """
 
-    def __init__(self, root: Path | None = None):
+    def __init__(self, layout: Layout | None = None, root: Path | None = None):
         import mujoco  # imported here: the rest of geoal.data must not need MuJoCo
 
         self.mj = mujoco
-        self.model = mujoco.MjModel.from_xml_string(scene_xml(root or franka_assets()))
+        self.layout = layout or Layout()
+        self.model = mujoco.MjModel.from_xml_string(scene_xml(root or franka_assets(), self.layout))
         self.data = mujoco.MjData(self.model)
         self.qadr = np.array([self.model.joint(n).qposadr[0] for n in JOINTS])  # (7,)
         self.dofadr = np.array([self.model.joint(n).dofadr[0] for n in JOINTS])  # (7,)
         self.lower = np.array([self.model.joint(n).range[0] for n in JOINTS])  # (7,)
         self.upper = np.array([self.model.joint(n).range[1] for n in JOINTS])  # (7,)
         self.site = self.model.site(EE_SITE).id
+        self.finger_qadr = np.array([self.model.joint(n).qposadr[0] for n in FINGERS])  # (2,)
+        by_joint = {int(self.model.actuator_trnid[a, 0]): a for a in range(self.model.nu)}
+        self.arm_actuators = np.array([by_joint[self.model.joint(n).id] for n in JOINTS])  # (7,)
+        self.finger_actuators = np.array([by_joint[self.model.joint(n).id] for n in FINGERS])
+        # Deviation from the MJCF: its joint damping (100 N m s/rad on joints 1–4, 10 on 5–7) is
+        # a stabiliser, not the Panda's; as passive damping it needs 100 N m at 1 rad/s from
+        # actuators limited to 87 N m (measured: 0.17 rad tracking error on a reaching
+        # demonstration). It becomes the D gain of the position actuators instead (kv, acting
+        # on the error to the reference velocity once `execute` feeds it forward).
+        self.kv = self.model.dof_damping[self.dofadr].copy()  # (7,)
+        self.model.dof_damping[self.dofadr] = 0.0
+        self.model.actuator_biasprm[self.arm_actuators, 2] = -self.kv
 
     @cached_property
     def robot_geoms(self) -> frozenset[int]:
@@ -130,7 +185,9 @@ class PandaScene:
 
     @cached_property
     def environment_geoms(self) -> frozenset[int]:
-        return frozenset(self.model.geom(n).id for n in ENVIRONMENT_GEOMS)
+        """The table and the obstacles."""
+        names = (TABLE, *(o.name for o in self.layout.obstacles))
+        return frozenset(self.model.geom(n).id for n in names)
 
     def target(self, name: str) -> np.ndarray:
         """A target's position (3,)."""
@@ -142,8 +199,7 @@ class PandaScene:
         """Put the arm at q (7,) (fingers open) and run the kinematics and collision detection."""
         self.data.qpos[:] = 0.0
         self.data.qpos[self.qadr] = q
-        for name in FINGERS:
-            self.data.qpos[self.model.joint(name).qposadr[0]] = 0.04
+        self.data.qpos[self.finger_qadr] = FINGER_OPEN
         self.mj.mj_forward(self.model, self.data)
 
     def ee(self, q: np.ndarray) -> np.ndarray:
@@ -198,12 +254,120 @@ class PandaScene:
         return {"contacts": float(n_contact), "penetration": deepest, "off_limits": float(off)}
 
 
+# ----------------------------------------------------------------------------- execution
+
+
+@dataclass(frozen=True)
+class Executed:
+    """A trajectory executed in MuJoCo's dynamics (`PandaScene.execute`)."""
+
+    q: np.ndarray
+    """(T, 7) joint angles reached, one per step (the reference's rate)."""
+    reference: Timed
+    """What the controller was asked to follow."""
+    contact_steps: int
+    """Steps with at least one robot–environment contact."""
+    penetration: float
+    """Deepest robot–environment penetration (m, ≥ 0)."""
+    peak_force: float
+    """Largest normal force of a robot–environment contact (N)."""
+
+    def figures(self, scene: PandaScene, demo_points: np.ndarray) -> dict[str, float]:
+        """The executed motion's figures: ``contacts`` (1 kHz steps in contact), ``penetration``
+        (m), ``peak_force`` (N), ``tracking_error`` (max |q − q_ref| over joints and time, rad),
+        ``limit_margin`` (min distance to a joint limit, rad; negative: beyond it), ``jerk``
+        (RMS of ‖d³q/dt³‖ of the reached angles, rad/s³), ``duration`` (s), ``path_length``
+        (end effector, m) and ``dist_to_demos`` (mean distance of the end effector to the
+        nearest of ``demo_points`` (M, 3), m); the end effector every 10 ms."""
+        ee = scene.ee_path(self.q[:: max(1, int(self.reference.rate_hz // 100))])  # (E, 3)
+        near = np.sqrt(((ee[:, None] - demo_points[None]) ** 2).sum(-1)).min(1)
+        margin = np.minimum(self.q - scene.lower, scene.upper - self.q).min()
+        return {"contacts": float(self.contact_steps), "penetration": self.penetration,
+                "peak_force": self.peak_force,
+                "tracking_error": float(np.abs(self.q - self.reference.q).max()),
+                "limit_margin": float(margin), "jerk": rms_jerk(self.q, self.reference.rate_hz),
+                "duration": self.reference.seconds,
+                "path_length": float(np.linalg.norm(np.diff(ee, axis=0), axis=1).sum()),
+                "dist_to_demos": float(near.mean())}
+
+
+def _feedforward(scene: PandaScene, ref: Timed) -> np.ndarray:
+    """Joint torques (T, 7) that make the free arm (no contacts) follow ``ref`` exactly: MuJoCo's
+    inverse dynamics (inertia, Coriolis, gravity and the joints' damping)."""
+    mj, model = scene.mj, scene.model
+    data = mj.MjData(model)
+    saved = model.opt.disableflags
+    model.opt.disableflags = saved | mj.mjtDisableBit.mjDSBL_CONTACT
+    out = np.empty_like(ref.q)
+    try:
+        for k in range(len(ref.q)):
+            data.qpos[:] = 0.0
+            data.qpos[scene.qadr] = ref.q[k]
+            data.qpos[scene.finger_qadr] = FINGER_OPEN
+            data.qvel[:] = 0.0
+            data.qvel[scene.dofadr] = ref.qd[k]
+            data.qacc[:] = 0.0
+            data.qacc[scene.dofadr] = ref.qdd[k]
+            mj.mj_inverse(model, data)
+            out[k] = data.qfrc_inverse[scene.dofadr]
+    finally:
+        model.opt.disableflags = saved
+    return out
+
+
+def execute(scene: PandaScene, ref: Timed) -> Executed:
+    """Run ``ref`` on the simulated arm through its position actuators (the MJCF's, kp 870 on
+    joints 1–4 and 120 on 5–7, forces clipped to ±87 / ±12 N m, with D gain ``scene.kv``):
+    each step the set-point is q_ref + (τ_ff + kv q̇_ref) / kp, so the actuator applies
+    τ_ff + kp (q_ref − q) + kv (q̇_ref − q̇) — PD on the reference plus the inverse-dynamics
+    feed-forward torque (`_feedforward`), one ``mj_step`` per reference sample (1 ms). Contacts
+    with the table and obstacles act as in MuJoCo and are recorded.
+
+    Args:
+        scene: the scene (its scratch state is overwritten).
+        ref: the trajectory, sampled at 1 / ``model.opt.timestep``.
+    """
+    mj, model, data = scene.mj, scene.model, scene.data
+    if abs(ref.rate_hz * model.opt.timestep - 1.0) > 1e-9:
+        raise ValueError(f"the reference is at {ref.rate_hz} Hz; the scene steps at "
+                         f"{1 / model.opt.timestep:g} Hz")
+    tau = _feedforward(scene, ref)  # (T, 7)
+    kp = model.actuator_gainprm[scene.arm_actuators, 0]  # (7,)
+    mj.mj_resetData(model, data)
+    data.qpos[scene.qadr] = ref.q[0]
+    data.qpos[scene.finger_qadr] = FINGER_OPEN
+    data.ctrl[scene.finger_actuators] = FINGER_OPEN
+    mj.mj_forward(model, data)
+    q = np.empty_like(ref.q)
+    q[0] = ref.q[0]
+    steps, deepest, peak = 0, 0.0, 0.0
+    wrench = np.zeros(6)
+    env, robot = scene.environment_geoms, scene.robot_geoms
+    for k in range(1, len(ref.q)):
+        data.ctrl[scene.arm_actuators] = ref.q[k] + (tau[k] + scene.kv * ref.qd[k]) / kp
+        mj.mj_step(model, data)
+        q[k] = data.qpos[scene.qadr]
+        touching = False
+        for i in range(data.ncon):
+            c = data.contact[i]
+            g1, g2 = int(c.geom1), int(c.geom2)
+            if (g1 in env and g2 in robot) or (g2 in env and g1 in robot):
+                touching = True
+                deepest = max(deepest, -float(c.dist))
+                mj.mj_contactForce(model, data, i, wrench)
+                peak = max(peak, abs(float(wrench[0])))
+        steps += touching
+    return Executed(q, ref, steps, deepest, peak)
+
+
 # ----------------------------------------------------------------------------- the demonstrator
 
 DOWN = np.array([0.0, 0.0, -1.0])
 """Gripper axis of every demonstration: pointing down at the table."""
 HOME = np.array([0.0, -0.3, 0.0, -2.2, 0.0, 2.0 - np.pi / 2, 0.785])
-"""A ready pose (MJCF joint zeros): end effector at (0.48, 0, 0.41), gripper down."""
+"""A ready pose (MJCF joint zeros): end effector at (0.48, 0, 0.41), gripper down — the IK's first
+guess for every demonstration's start, never a pose the arm is put in (its hand is inside the
+default wall)."""
 
 
 def solve_ik(
@@ -263,24 +427,31 @@ class PandaDemo:
 
 
 def reaching_via(scene: PandaScene, target: str, rng: np.random.Generator) -> np.ndarray:
-    """Via-points of one reaching demonstration: a start above the target's side of the table,
-    a point above the target, the target — each jittered (natural variation), the end by at
-    most 5 mm so that the demonstration still ends within 1 cm of the target."""
+    """Via-points of one reaching demonstration: a start low on the target's side of the table
+    (``layout.start_height``, below the obstacles' tops; ``layout.start_outward`` beyond the
+    target, 0.15 m nearer the base), a point above the target, the target —
+    each jittered (natural variation), the end by at most 5 mm so that the demonstration still
+    ends within 1 cm of the target."""
     t = scene.target(target)
-    side = np.sign(t[1])
-    start = np.array([0.30, 0.12 * side, 0.55]) + rng.uniform(-0.03, 0.03, 3)
+    away = t - np.mean([scene.target(k) for k in scene.layout.targets], axis=0)
+    away[2] = 0.0
+    away /= max(float(np.linalg.norm(away)), 1e-9)  # (3,) horizontal, from the middle to t
+    start = t + np.array([-0.15, 0.0, 0.0]) + scene.layout.start_outward * away
+    start[2] = scene.layout.start_height
+    start += rng.uniform(-0.03, 0.03, 3)
     above = t + np.array([0.0, 0.0, 0.18]) + rng.uniform(-0.02, 0.02, 3)
     end = t + rng.uniform(-0.003, 0.003, 3)
     return np.stack([start, above, end])
 
 
 def transition_via(scene: PandaScene, src: str, dst: str, rng: np.random.Generator) -> np.ndarray:
-    """Via-points of the transition between two targets, over the wall."""
+    """Via-points of the transition between two targets over the obstacles: up from the source,
+    across ``layout.clearance`` (± 2 cm) above the highest obstacle midway, down to the target."""
     a, b = scene.target(src), scene.target(dst)
-    top = WALL_CENTRE[2] + WALL_HALF[2]
-    lift = 0.25 + rng.uniform(-0.02, 0.02)
-    return np.stack([a, a + [0, 0, lift], [0.5 * (a[0] + b[0]), 0.0, top + lift],
-                     b + [0, 0, lift], b + rng.uniform(-0.003, 0.003, 3)])
+    height = max(o.top for o in scene.layout.obstacles) + scene.layout.clearance + rng.uniform(-0.02, 0.02)
+    mid = 0.5 * (a + b)
+    return np.stack([a, [a[0], a[1], height], [mid[0], mid[1], height], [b[0], b[1], height],
+                     b + rng.uniform(-0.003, 0.003, 3)])
 
 
 def demonstrate(
@@ -323,14 +494,14 @@ class JointScaling:
 
 
 def reaching_demos(
-    scene: PandaScene, per_target: int = 5, rate_hz: float = 1000.0, seconds: float = 1.5,
+    scene: PandaScene, per_target: int = 5, rate_hz: float = 1000.0, seconds: float = 2.0,
     seed: int = 0,
 ) -> list[PandaDemo]:
     """``per_target`` reaching demonstrations to each target (paper: five), from the ready pose,
     each with its own jittered via-points and a duration within ±10 % of ``seconds``."""
     rng = np.random.default_rng(seed)
     demos = []
-    for target in TARGETS:
+    for target in scene.layout.targets:
         for _ in range(per_target):
             via = reaching_via(scene, target, rng)
             duration = seconds * rng.uniform(0.9, 1.1)
@@ -339,10 +510,11 @@ def reaching_demos(
 
 
 def render_frames(scene: PandaScene, qs: np.ndarray, n: int = 5, height: int = 240,
-                  width: int = 320) -> list[np.ndarray] | None:
+                  width: int = 320, shadows: bool = True) -> list[np.ndarray] | None:
     """n offscreen frames (H, W, 3) uint8 evenly along a joint path (T, 7), or None (with a
     logged warning) where no OpenGL is available. MuJoCo reads ``MUJOCO_GL`` (geoal sets
-    ``egl`` unless it is set) when first imported."""
+    ``egl`` unless it is set) when first imported. Shadows cost 7× the time of a frame with
+    software OpenGL (0.19 vs 0.028 s, measured): videos go without."""
     try:
         renderer = scene.mj.Renderer(scene.model, height, width)
     except Exception as err:  # no GL context on this machine: frames are optional
@@ -356,6 +528,7 @@ def render_frames(scene: PandaScene, qs: np.ndarray, n: int = 5, height: int = 2
         for k in np.linspace(0, len(qs) - 1, n).round().astype(int):
             scene.set(qs[k])
             renderer.update_scene(scene.data, camera=cam)
+            renderer.scene.flags[scene.mj.mjtRndFlag.mjRND_SHADOW] = shadows
             frames.append(renderer.render().copy())
     finally:
         renderer.close()

@@ -116,8 +116,9 @@ class LatentGraph:
         """The ``opts.graph`` graph around ``latents`` (N, d) and ``ends`` (P, d).
 
         ``grid+knn``: the grid's nodes and stencil edges plus k-NN edges over the grid nodes and
-        the latents together — the latents let a path follow thin data manifolds that the grid
-        cuts across, and the grid keeps data islands connected through the space between them.
+        the latents together, and each latent joined to its 4 nearest grid nodes — the latents
+        let a path follow thin data manifolds that the grid cuts across, and the grid keeps
+        data islands connected through the space between them.
         The grid's box covers ``ends`` and ``latents`` (a pair's ends, or all anchors of a round).
 
         Args:
@@ -140,9 +141,17 @@ class LatentGraph:
             if opts.graph == "grid+knn":
                 if latents is None or len(latents) < 2:
                     raise GeodesicError("graph='grid+knn' needs latents=(N, d) training latents")
+                n_grid = len(nodes)
                 nodes = torch.cat([nodes, latents.to(dtype)])
                 ks, kd = knn_edges(nodes, opts.knn)
-                src, dst = torch.cat([src, ks]), torch.cat([dst, kd])
+                # each latent also joins the 4 grid nodes nearest to it (its cell's corners):
+                # k-NN alone leaves a run of ≥ k + 1 near-identical latents (a demonstration's
+                # rest frames at 1 kHz) an island, found on a Panda round-1 model
+                _, corner = cKDTree(nodes[:n_grid].double().numpy()).query(
+                    latents.double().numpy(), k=4)  # (N, 4)
+                ls = torch.arange(n_grid, len(nodes)).repeat_interleave(4)
+                src = torch.cat([src, ks, ls])
+                dst = torch.cat([dst, kd, torch.as_tensor(corner, dtype=torch.long).flatten()])
                 attach_radius, attach_k = None, opts.knn
         elif opts.graph == "knn":
             if latents is None or len(latents) < 2:
