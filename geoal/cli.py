@@ -485,9 +485,18 @@ class _Terminated(KeyboardInterrupt):
     """SIGTERM, raised in the main thread like Ctrl-C's KeyboardInterrupt."""
 
 
-def _on_sigterm(signum, frame) -> None:
+def _on_signal(signum, frame) -> None:
+    """SIGTERM and Ctrl-C: request the stop here, in the handler, not only when the
+    KeyboardInterrupt reaches `geoal.stop.on_interrupt` — a fault-injection test once saw a
+    Ctrl-C that never surfaced in the flow, and the run trained on to exit 0."""
+    global _signal
+    _signal = signum
     stop.request()
-    raise _Terminated
+    raise _Terminated if signum == signal.SIGTERM else KeyboardInterrupt
+
+
+_signal: int | None = None
+"""The last signal `_on_signal` received (names a stop that surfaced as `stop.Interrupted`)."""
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -496,18 +505,23 @@ def main(argv: list[str] | None = None) -> int:
     # Prefect's flow engine swaps in its own SIGTERM handler while a flow runs and, after the
     # flow's cleanup, re-sends the signal to this one: the command then exits here, not by
     # SIG_DFL (which would skip the cleanup that stops the temporary Prefect API).
+    handlers = {}
     if threading.current_thread() is threading.main_thread():  # signals reach the main thread
-        signal.signal(signal.SIGTERM, _on_sigterm)
+        handlers = {s: signal.signal(s, _on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
     try:
         return args.func(args)
     except GeoalError as err:
         print(f"geoal: error: {err}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt as err:
-        name = "SIGTERM" if isinstance(err, _Terminated) else "Ctrl-C"
-        print(f"geoal: interrupted by {name}: a run's MLflow runs end as KILLED and its files are "
-              "kept; the same command continues it", file=sys.stderr)
-        return 143 if isinstance(err, _Terminated) else 130
+    except (KeyboardInterrupt, stop.Interrupted) as err:  # Interrupted: the stop surfaced in a task
+        term = isinstance(err, _Terminated) or (
+            isinstance(err, stop.Interrupted) and _signal == signal.SIGTERM)
+        print(f"geoal: interrupted by {'SIGTERM' if term else 'Ctrl-C'}: a run's MLflow runs end as "
+              "KILLED and its files are kept; the same command continues it", file=sys.stderr)
+        return 143 if term else 130
+    finally:
+        for sig, handler in handlers.items():  # an in-process caller (the tests) gets its own back
+            signal.signal(sig, handler)
 
 
 if __name__ == "__main__":
