@@ -132,6 +132,7 @@ class Contact:
     """A robot–environment contact."""
 
     robot_geom: str
+    """The robot's geom, or its body's name where the geom has none."""
     other_geom: str
     distance: float
     """Signed distance (negative: penetration depth), metres."""
@@ -234,7 +235,8 @@ class PandaScene:
             if g1 in self.environment_geoms:
                 g1, g2 = g2, g1
             if g1 in self.robot_geoms and g2 in self.environment_geoms:
-                out.append(Contact(self.model.geom(g1).name or f"geom{g1}",
+                body = self.model.body(int(self.model.geom_bodyid[g1])).name  # robot geoms are unnamed
+                out.append(Contact(self.model.geom(g1).name or body,
                                    self.model.geom(g2).name, float(c.dist)))
         return out
 

@@ -122,7 +122,8 @@ def _first_contact(scene: PandaScene, q: np.ndarray, rate_hz: float) -> str | No
         found = scene.contacts(q[k])
         if found:
             c = min(found, key=lambda c: c.distance)
-            return (f"touches the {c.other_geom} with {c.robot_geom} ({-1000 * c.distance:.0f} mm deep) "
+            return (f"touches the {c.other_geom} with {c.robot_geom} "
+                    f"({1000 * max(0.0, -c.distance):.0f} mm deep) "
                     f"at {k / rate_hz:.2f} s")
     return None
 
