@@ -118,6 +118,7 @@ def test_a_stream_flow_rejects_a_latent_dimension_or_runner_it_cannot_use(store,
      "data.targets.b (0.5, -0.35, 0.12): its reaching demonstration touches the shelf"),
     ("data.clearance=0.01", "the transition a → b over the obstacles touches the wall"),
     ("data.targets={a: [0.5, 0.35, 0.12]}", "data.targets: the Panda scene connects two targets, got 1"),
+    ("data.rate_hz=500", "data.rate_hz: decoded motions are executed at the rate the demonstrations"),
 ])
 def test_a_panda_scene_the_demonstrator_cannot_serve(store, capsys, setting, needle):
     """Unreachable targets and demonstrations that would collide: one line naming the target

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from geoal.data.retime import Timed, rms_jerk
+from geoal.data.retime import Timed, min_jerk, rms_jerk
 from geoal.errors import DataError
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # offscreen rendering on a machine without a screen
@@ -390,12 +390,6 @@ def solve_ik(
     return q
 
 
-def minimum_jerk(n: int) -> np.ndarray:
-    """Rest-to-rest minimum-jerk phase s(t) = 10t³ − 15t⁴ + 6t⁵ at n samples: (n,)."""
-    t = np.linspace(0.0, 1.0, n)
-    return 10 * t**3 - 15 * t**4 + 6 * t**5
-
-
 def cartesian_path(via: np.ndarray, phase: np.ndarray) -> np.ndarray:
     """Positions along a smooth curve through via-points (V, 3) at phases (T,) in [0, 1]: a
     cubic spline parametrised by chord length, at rest at both ends."""
@@ -464,7 +458,8 @@ def demonstrate(
     sampled at ``rate_hz`` (paper: 1 kHz)."""
     n = int(round(seconds * rate_hz)) + 1
     q0 = solve_ik(scene, via[0], q_start)
-    return PandaDemo(track(scene, cartesian_path(via, minimum_jerk(n)), q0), target, rate_hz)
+    phase = min_jerk(np.linspace(0.0, 1.0, n))[0]  # (n,)
+    return PandaDemo(track(scene, cartesian_path(via, phase), q0), target, rate_hz)
 
 
 # ----------------------------------------------------------------------------- data

@@ -41,7 +41,7 @@ from geoal.data.panda import (
     transition_via,
 )
 from geoal.data.retime import retime
-from geoal.errors import DataError
+from geoal.errors import ConfigError, DataError
 from geoal.experiments.base import StreamExperiment, register
 from geoal.oracle import Demonstration, Oracle
 from geoal.stream import Pair
@@ -281,8 +281,13 @@ class Panda(StreamExperiment):
     def check(self) -> None:
         """Beyond the loop's checks, before any training: the scene builds, and every reaching
         demonstration and one transition reach their targets without touching the table or
-        an obstacle (`check_demonstrations`)."""
+        an obstacle (`check_demonstrations`); the recording rate is the simulation's."""
         super().check()
+        step_hz = 1.0 / self.scene.model.opt.timestep
+        if abs(self.cfg.data.rate_hz - step_hz) > 1e-6:
+            raise ConfigError(f"data.rate_hz: decoded motions are executed at the rate the "
+                              f"demonstrations were recorded, and the scene steps at {step_hz:g} Hz; "
+                              f"got {self.cfg.data.rate_hz:g} (set data.rate_hz: {step_hz:g})")
         check_demonstrations(self.scene, self.demos, self.oracle, self.cfg.stream.demo_frames)
 
     def initial_data(self) -> np.ndarray:
