@@ -16,7 +16,7 @@ import pandas as pd
 import torch
 from prefect.task_runners import TaskRunner, ThreadPoolTaskRunner
 
-from geoal import report, runs, settings, stop
+from geoal import machine, report, runs, settings, stop
 from geoal.config import ExperimentConfig
 from geoal.errors import GeoalError, RunError
 from geoal.store import contained, save_figures
@@ -114,19 +114,22 @@ def open_run(cfg: ExperimentConfig, flow_name: str, uri: str | None, outputs: st
     tracker = Tracker(cfg.name, uri)
     root = contained(outputs or settings.OUTPUTS_DIR, cfg.name)
     key = runs.run_key(cfg)
+    runtime = machine.resolved(cfg)
+    ran = machine.runtime_tags(cfg)  # what ran: on the parent and every child, new or resumed
     with runs.claiming(root, key):
-        run = None if fresh else runs.claim(root, key, tracker.uri, other_version)
+        run = None if fresh else runs.claim(root, key, tracker.uri, other_version, runtime)
         if run is None:
             config = cfg.model_dump(mode="json")
             parent = tracker.start_parent(f"{cfg.name}-{cfg.digest()}", config,
                                           tags={"config_digest": cfg.digest(), "run_key": key,
                                                 "compare_digest": cfg.compare_digest(),
                                                 "seeds": " ".join(map(str, cfg.acquisition.seeds)),
-                                                "flow": flow_name, "experiment": cfg.data.kind})
-            ids = {name: tracker.start_child(parent, name, tags)
+                                                "flow": flow_name, "experiment": cfg.data.kind,
+                                                **ran})
+            ids = {name: tracker.start_child(parent, name, {**tags, **ran})
                    for name, tags in (children or {}).items()}
             _tag_flow_run(tracker, parent)
-            return tracker, runs.create(root, key, tracker.uri, parent, ids)
+            return tracker, runs.create(root, key, tracker.uri, parent, ids, runtime)
     ids = [run.parent_run_id, *run.children.values()]
     lost = [i for i in ids if not tracker.exists(i)]
     try:
@@ -141,6 +144,7 @@ def open_run(cfg: ExperimentConfig, flow_name: str, uri: str | None, outputs: st
             f"{tracker.uri}; rerun with --fresh to start a new run (the folder is kept)")
     for run_id in ids:
         tracker.reopen(run_id)
+        tracker.set_tags(run_id, ran)
     log.info("continuing the unfinished parent run %s in %s", run.parent_run_id, run.path)
     _tag_flow_run(tracker, run.parent_run_id)
     return tracker, run
@@ -168,7 +172,7 @@ def repeat_of(cfg: ExperimentConfig, uri: str | None, outputs: str | None) -> Ru
     none. A scheduled run (`geoal serve`) asks, and skips with one log line."""
     tracker_uri = uri or settings.mlflow_tracking_uri()
     root = contained(outputs or settings.OUTPUTS_DIR, cfg.name)
-    found = runs.repeated(root, runs.run_key(cfg), tracker_uri)
+    found = runs.repeated(root, runs.run_key(cfg), tracker_uri, machine.resolved(cfg))
     if found is None:
         return None
     folder, record = found

@@ -85,16 +85,17 @@ def _check(cfg, fresh: bool, other_version: str = "refuse") -> None:
     """Everything a run can reject before Prefect or MLflow start: the experiment's own checks
     (data, strategies, budget, model shape), the tracking store, the checkpoints of an
     unfinished run to continue."""
-    from geoal import runs
-    from geoal.model.training import resolve_device
+    from geoal import machine, runs
     from geoal.store import contained
 
-    resolve_device(cfg.device)
+    machine.resolve_device(cfg.device)
     experiment(cfg).check()
     uri = settings.mlflow_tracking_uri()
     check_store(uri)
+    runtime = machine.resolved(cfg)  # the first run on a machine measures its precision here
     root = contained(settings.OUTPUTS_DIR, cfg.name)
-    if not fresh and (earlier := runs.precheck(root, runs.run_key(cfg), uri, other_version)):
+    if not fresh and (earlier := runs.precheck(root, runs.run_key(cfg), uri, other_version,
+                                               runtime)):
         log.info("continuing the unfinished run in %s (--fresh starts a new one)", earlier)
 
 

@@ -9,10 +9,13 @@ A flow run writes into ``outputs/<name>/<parent run id>/`` and records there, in
     status         "running" until the flow ends, then "finished"
     code           the code that made it (`code_version`): geoal's version and, in a git
                    checkout, the commit and digests of the committed and uncommitted code
+    runtime        what its numbers depend on beyond config and code: the resolved training
+                   precision and device (`geoal.machine.resolved`)
 
 Rerunning the same command after a crash (``SIGKILL``, an exception, a power cut) finds the newest
 folder with the same key and store whose status is not "finished" and continues it, if the same
-code made it (`code_version`; otherwise it refuses unless told to continue anyway): the loops'
+code made it (`code_version`) at the same resolved precision and device (``runtime``; otherwise
+it refuses unless told to continue anyway): the loops'
 round files (`geoal.store`, read by `geoal.pool` and `geoal.stream`) say which rounds are done.
 A rerun of a finished experiment starts a new run. Two processes never share a folder: the flow
 holds an exclusive ``flock`` on ``<folder>/.lock`` (which holds its pid) while it runs — the
@@ -153,12 +156,15 @@ def unfinished(root: Path, key: str, uri: str) -> list[Path]:
     return [f for f, rec in _of_key(root, key, uri) if rec.get("status") != "finished"]
 
 
-def repeated(root: Path, key: str, uri: str) -> tuple[Path, dict] | None:
-    """(folder, run.json) of the newest finished run with this key and store made by this code:
-    a new run of the same config would repeat it bit for bit (a scheduled run skips it)."""
+def repeated(root: Path, key: str, uri: str, runtime: dict | None = None
+             ) -> tuple[Path, dict] | None:
+    """(folder, run.json) of the newest finished run with this key and store made by this code
+    at this ``runtime`` (None: not compared): a new run of the same config would repeat it bit
+    for bit (a scheduled run skips it)."""
     here = code_version()
     return next(((f, rec) for f, rec in _of_key(root, key, uri)
-                 if rec.get("status") == "finished" and same_code(rec.get("code"), here)), None)
+                 if rec.get("status") == "finished" and same_code(rec.get("code"), here)
+                 and (runtime is None or rec.get("runtime") == runtime)), None)
 
 
 CODE = ("geoal", "flows")
@@ -217,30 +223,45 @@ versions; the default), continue it anyway (``--resume-other-version``), or leav
 new run (scheduled runs: a schedule must not stall on a run an upgrade left behind)."""
 
 
-def _usable(folder: Path, rec: dict, other_version: OtherVersion) -> bool:
-    """Whether the unfinished run in ``folder`` may be continued by this code."""
-    if other_version == "continue" or same_code(rec.get("code"), code_version()):
+def describe_runtime(runtime: dict | None) -> str:
+    """``precision 32-true on cpu`` for a run.json ``runtime``."""
+    if not runtime:
+        return "an unrecorded precision and device"
+    return f"precision {runtime.get('precision', '?')} on {runtime.get('device', '?')}"
+
+
+def _usable(folder: Path, rec: dict, other_version: OtherVersion, runtime: dict | None = None
+            ) -> bool:
+    """Whether the unfinished run in ``folder`` may be continued by this code at ``runtime``
+    (None: not compared)."""
+    code_ok = same_code(rec.get("code"), code_version())
+    same_runtime = runtime is None or rec.get("runtime") == runtime
+    if other_version == "continue" or (code_ok and same_runtime):
         return True
+    if not code_ok:
+        theirs, ours, what = describe(rec.get("code")), describe(code_version()), "version"
+    else:
+        theirs, ours = describe_runtime(rec.get("runtime")), describe_runtime(runtime)
+        what = "precision"
     if other_version == "new":
         log.info("leaving the unfinished run in %s as it is (made by %s, this is %s); starting "
-                 "a new run", folder, describe(rec.get("code")), describe(code_version()))
+                 "a new run", folder, theirs, ours)
         return False
     raise RunError(
-        f"{folder}: the unfinished run to continue was made by {describe(rec.get('code'))}, "
-        f"this is {describe(code_version())}; rerun with --fresh to start a new run, or with "
-        "--resume-other-version to continue it anyway (its finished rounds keep the other "
-        "version's numbers)")
+        f"{folder}: the unfinished run to continue was made by {theirs}, this is {ours}; rerun "
+        "with --fresh to start a new run, or with --resume-other-version to continue it anyway "
+        f"(its finished rounds keep the other {what}'s numbers)")
 
 
-def claim(root: Path, key: str, uri: str, other_version: OtherVersion = "refuse"
-          ) -> RunFolder | None:
+def claim(root: Path, key: str, uri: str, other_version: OtherVersion = "refuse",
+          runtime: dict | None = None) -> RunFolder | None:
     """Lock and return the newest unfinished run folder with this key and store that this code
-    may continue (`OtherVersion`); None when there is none (start a new run).
+    may continue at ``runtime`` (`OtherVersion`); None when there is none (start a new run).
 
     Raises:
         RunError: a live process holds that run (two runs of one config at once).
-        RunError: that run was made by other code (`code_version`) and ``other_version`` is
-            "refuse" (the lock is released).
+        RunError: that run was made by other code (`code_version`) or at another precision or
+            device (``runtime``) and ``other_version`` is "refuse" (the lock is released).
     """
     for folder in unfinished(root, key, uri):
         lock = _try_lock(folder)
@@ -251,7 +272,7 @@ def claim(root: Path, key: str, uri: str, other_version: OtherVersion = "refuse"
             lock.close()
             continue
         try:
-            usable = _usable(folder, rec, other_version)
+            usable = _usable(folder, rec, other_version, runtime)
         except RunError:
             lock.close()
             raise
@@ -261,8 +282,8 @@ def claim(root: Path, key: str, uri: str, other_version: OtherVersion = "refuse"
     return None
 
 
-def precheck(root: Path, key: str, uri: str, other_version: OtherVersion = "refuse"
-             ) -> Path | None:
+def precheck(root: Path, key: str, uri: str, other_version: OtherVersion = "refuse",
+             runtime: dict | None = None) -> Path | None:
     """The folder `claim` would continue, its code and checkpoints checked (`check_checkpoints`),
     or None. Takes no lock: for a command-line check before the flow starts."""
     for folder in unfinished(root, key, uri):
@@ -270,7 +291,7 @@ def precheck(root: Path, key: str, uri: str, other_version: OtherVersion = "refu
         if lock is None:
             raise _held(folder)
         lock.close()
-        if _usable(folder, _record(folder) or {}, other_version):
+        if _usable(folder, _record(folder) or {}, other_version, runtime):
             check_checkpoints(folder)
             return folder
     return None
@@ -288,14 +309,15 @@ def claiming(root: Path, key: str) -> Iterator[None]:
 
 
 def create(root: Path, key: str, uri: str, parent_run_id: str,
-           children: dict[str, str] | None = None) -> RunFolder:
-    """A new, locked run folder ``root/<parent_run_id>/`` with its run.json."""
+           children: dict[str, str] | None = None, runtime: dict | None = None) -> RunFolder:
+    """A new, locked run folder ``root/<parent_run_id>/`` with its run.json (``runtime``: the
+    resolved precision and device, `geoal.machine.resolved`)."""
     folder = root / parent_run_id
     folder.mkdir(parents=True, exist_ok=False)
     lock = _try_lock(folder)
     run = RunFolder(folder, {"key": key, "uri": uri, "parent_run_id": parent_run_id,
                              "children": dict(children or {}), "status": "running",
-                             "code": code_version()}, _lock=lock)
+                             "code": code_version(), "runtime": runtime}, _lock=lock)
     run.write()
     return run
 

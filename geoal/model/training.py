@@ -39,7 +39,7 @@ from tqdm.auto import tqdm
 
 from geoal import stop
 from geoal.config import ExperimentConfig, TrainConfig
-from geoal.errors import ConfigError
+from geoal.machine import resolve_device, resolve_precision
 from geoal.model.iwae import IWAE, reconstruction_error
 from geoal.seeding import derive_seed
 
@@ -53,34 +53,6 @@ def lr_factor(step: int, total: int, decay_fraction: float, final: float) -> flo
         return 1.0
     progress = min((step - start) / max(total - start, 1.0), 1.0)
     return 1.0 + (final - 1.0) * progress
-
-
-def resolve_device(setting: str) -> torch.device:
-    """``ExperimentConfig.device`` resolved: ``auto`` is CUDA when torch sees a GPU, else CPU.
-
-    Raises:
-        ConfigError: ``cuda`` asked for where torch sees no CUDA device.
-    """
-    if setting == "cuda" and not torch.cuda.is_available():
-        raise ConfigError("device: cuda, but torch sees no CUDA device (a CPU build of torch, "
-                          "or no GPU); set device: auto or cpu")
-    if setting == "auto":
-        setting = "cuda" if torch.cuda.is_available() else "cpu"
-    return torch.device(setting)
-
-
-def resolve_precision(setting: str, device: torch.device) -> str:
-    """``TrainConfig.precision`` resolved to a Lightning precision string.
-
-    ``auto`` is ``bf16-mixed`` where the hardware multiplies bfloat16 natively — a CPU with
-    AVX-512-BF16 / AMX (oneDNN's check), a CUDA device that supports bf16 — and ``32-true``
-    elsewhere, where emulated bf16 would be slower than float32.
-    """
-    if setting != "auto":
-        return setting
-    if device.type == "cuda":
-        return "bf16-mixed" if torch.cuda.is_bf16_supported() else "32-true"
-    return "bf16-mixed" if torch.ops.mkldnn._is_mkldnn_bf16_supported() else "32-true"
 
 
 def show_progress(setting: bool | None) -> bool:
@@ -316,7 +288,7 @@ def train_iwae(
     """
     seed = cfg.seed if seed is None else seed
     device = resolve_device(cfg.device)
-    precision = resolve_precision(cfg.train.precision, device)
+    precision = resolve_precision(cfg, device)
     for name in ("lightning.fabric", "lightning.pytorch.utilities.rank_zero", "lightning_fabric",
                  "pytorch_lightning.utilities.rank_zero"):  # the last two: MLflow's extras
         logging.getLogger(name).setLevel(logging.WARNING)  # a precision banner per Fabric
