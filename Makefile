@@ -7,10 +7,20 @@ STAMP  := $(VENV)/.installed
 
 .PHONY: venv demo pendulum panda test test-slow lint bench ui server clean
 
+# The install: uv (from PyPI, pinned) resolves and installs the same pinned set as pip would,
+# in a fraction of the time (docs/speed.md); pip is the fallback when uv cannot (an index
+# only pip is configured for). uv does not read pip's configuration: PIP_FIND_LINKS (where a
+# local torch wheel lies) is passed on. --compile-bytecode as pip does: without .pyc files every
+# process compiles torch, MLflow and Prefect anew where PYTHONDONTWRITEBYTECODE is set.
+UV_VERSION := 0.13.15
+FIND_LINKS := $(if $(PIP_FIND_LINKS),--find-links $(PIP_FIND_LINKS))
+
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -c constraints.txt -e '.[dev]'
+	$(PY) -m pip install --quiet --upgrade pip uv==$(UV_VERSION)
+	$(VENV)/bin/uv pip install --quiet --compile-bytecode --python $(PY) $(FIND_LINKS) \
+	  -c constraints.txt -e '.[dev]' \
+	  || $(PY) -m pip install --quiet -c constraints.txt -e '.[dev]'
 	touch $(STAMP)
 
 venv: $(STAMP)
@@ -24,11 +34,16 @@ pendulum: $(STAMP)
 panda: $(STAMP)
 	$(PY) -m geoal.cli run configs/panda-quick.yaml
 
+# Both suites on 2 pytest-xdist workers. The default suite sends one test file to a worker at a
+# time (its module fixtures run once); the slow suite sends single tests (each fault test runs
+# its own commands), tests of one xdist_group to one worker.
+TEST_WORKERS ?= 2
+
 test: $(STAMP)
-	$(PY) -m pytest
+	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadfile
 
 test-slow: $(STAMP)
-	$(PY) -m pytest -m slow
+	$(PY) -m pytest -m slow -n $(TEST_WORKERS) --dist loadgroup
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check geoal flows tests benchmarks

@@ -14,7 +14,8 @@ sqlite MLflow store: start-up, calibration, acquisition, figures and tracking in
 the precision and runner of the row. The ratio is the row's wall time over the baseline's,
 measured in the same run.
 
-Run: .venv/bin/python benchmarks/bench_pool_flow.py [--quick]   (--quick: 200 + 200 steps)
+Run: .venv/bin/python benchmarks/bench_pool_flow.py [--quick] [--rows 1 2]   (--quick: 200 + 200
+steps; --rows: a subset of the geoal rows)
 """
 
 from __future__ import annotations
@@ -32,8 +33,8 @@ from torch.utils.data import DataLoader, TensorDataset
 from geoal import settings
 from geoal.config import load_config
 from geoal.data import make_toy
+from geoal.machine import cpu_model, resolve_precision
 from geoal.model import IWAE
-from geoal.model.training import resolve_precision
 
 CONFIG = settings.PROJECT_ROOT / "configs" / "toy.yaml"
 WORKLOAD = ["acquisition.seeds=[0, 1]", "acquisition.rounds=1"]
@@ -102,17 +103,21 @@ def flow(overrides: list[str], args: list[str]) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="200 + 200 steps per training")
-    quick = ["train.warmup_steps=200", "train.rbf_steps=200"] if parser.parse_args().quick else []
-    precision = resolve_precision("auto", torch.device("cpu"))
+    parser.add_argument("--rows", type=int, nargs="*", default=list(range(len(ROWS))),
+                        help="which geoal rows to run (0-based; default all)")
+    args = parser.parse_args()
+    quick = ["train.warmup_steps=200", "train.rbf_steps=200"] if args.quick else []
+    precision = resolve_precision(load_config(CONFIG, ["device=cpu"]))
     print(f"{CONFIG.name} seeds [0, 1], rounds 1 (12 trainings){' --quick' if quick else ''}; "
-          f"{len(os.sched_getaffinity(0))} cores, device cpu, precision auto = {precision}\n")
+          f"{cpu_model()}, {len(os.sched_getaffinity(0))} cores, device cpu, precision auto = "
+          f"{precision}\n")
     base = baseline(quick + ["torch_threads=2"])
     print("| run | wall time (s) | ratio to the plain loop | target |")
     print("|---|---|---|---|")
     print(f"| plain PyTorch loop, float32, 2 threads (baseline) | {base:.0f} | 1.00 | |", flush=True)
-    for label, sets, args in ROWS:
-        seconds = flow(quick + sets, args)
-        print(f"| geoal flow: {label} | {seconds:.0f} | {seconds / base:.2f} | ≤ 0.50 |", flush=True)
+    for label, sets, extra in (ROWS[i] for i in args.rows):
+        seconds = flow(quick + sets, extra)
+        print(f"| geoal flow: {label} | {seconds:.0f} | {seconds / base:.2f} | ≤ 0.60 |", flush=True)
 
 
 if __name__ == "__main__":

@@ -1,8 +1,11 @@
-"""Shared fixtures: tiny configs and one small trained toy model per session."""
+"""Shared fixtures: tiny configs, one small trained toy model per session, MLflow stores made
+from one migrated template, and torch's thread count kept per test."""
 
 from __future__ import annotations
 
 import os
+import shutil
+from pathlib import Path
 
 import pytest
 import torch
@@ -11,7 +14,41 @@ import geoal  # noqa: F401 — offline defaults first
 from geoal.config import CalibrationConfig, ExperimentConfig, ModelConfig, TrainConfig
 from geoal.data import make_toy
 
-torch.set_num_threads(min(2, os.cpu_count() or 1))
+#: torch threads per test process: the cores shared among pytest-xdist's workers (at most 2)
+THREADS = max(1, min(2, (os.cpu_count() or 1) // int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", 1))))
+torch.set_num_threads(THREADS)
+
+
+@pytest.fixture(autouse=True)
+def _torch_threads():
+    """A flow's task sets torch's thread count for the whole process (`flows.common.setup`,
+    ``torch_threads``); every test starts at the suite's count, whatever the last one ran."""
+    if torch.get_num_threads() != THREADS:
+        torch.set_num_threads(THREADS)
+    yield
+
+
+@pytest.fixture(scope="session")
+def _migrated_store(tmp_path_factory) -> Path:
+    """An empty MLflow sqlite store whose schema is created and migrated once per session
+    (opening a new store migrates it: about a second each)."""
+    from geoal.tracking import client
+
+    db = tmp_path_factory.mktemp("template") / "mlflow.db"
+    client(f"sqlite:///{db}").search_experiments()
+    return db
+
+
+@pytest.fixture(scope="session")
+def sqlite_store(_migrated_store):
+    """``sqlite_store(path) -> uri``: a new, empty MLflow store at ``path`` (a copy of the
+    migrated template), as a tracking URI."""
+    def make(path: Path) -> str:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(_migrated_store, path)
+        return f"sqlite:///{path}"
+    return make
 
 
 def tiny_config(**train) -> ExperimentConfig:

@@ -14,15 +14,15 @@ import numpy as np
 import pytest
 import torch
 
-from geoal import cli, runs, settings
+from geoal import cli, machine, runs, settings
 from geoal.config import load_config
 from geoal.tracking import Tracker
 
 
 @pytest.fixture
-def store(tmp_path, monkeypatch):
+def store(tmp_path, monkeypatch, sqlite_store):
     """A store with one earlier, finished run; the project's outputs redirected to tmp."""
-    uri = f"sqlite:///{tmp_path / 'store' / 'mlflow.db'}"
+    uri = sqlite_store(tmp_path / "store" / "mlflow.db")
     monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
     monkeypatch.setattr(settings, "OUTPUTS_DIR", tmp_path / "out")
     tracker = Tracker("toy-quick", uri)
@@ -149,7 +149,8 @@ def test_a_corrupt_checkpoint_of_the_run_to_continue(store, capsys):
     tmp_path, tracker = store
     cfg = load_config("configs/toy-quick.yaml")
     parent = tracker.start_parent("crashed", {"a": 1})
-    run = runs.create(settings.OUTPUTS_DIR / cfg.name, runs.run_key(cfg), tracker.uri, parent)
+    run = runs.create(settings.OUTPUTS_DIR / cfg.name, runs.run_key(cfg), tracker.uri, parent,
+                      runtime=machine.resolved(cfg))
     bad = run.path / "seed-0" / "round-0"
     bad.mkdir(parents=True)
     (bad / "model.pt").write_bytes(b"\x00" * 100)

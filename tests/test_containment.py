@@ -57,10 +57,11 @@ def test_a_link_out_of_the_root_is_refused(tmp_path):
         contained(root, "..", "x")
 
 
-def _unfinished_run(tracker, code):
+def _unfinished_run(tracker, code, runtime=None):
     cfg = load_config("configs/toy-quick.yaml")
     parent = tracker.start_parent("crashed", {"a": 1})
-    run = runs.create(settings.OUTPUTS_DIR / cfg.name, runs.run_key(cfg), tracker.uri, parent)
+    run = runs.create(settings.OUTPUTS_DIR / cfg.name, runs.run_key(cfg), tracker.uri, parent,
+                      runtime=runtime)
     run.record["code"] = code
     run.write()
     run.release()  # the crashed process is gone

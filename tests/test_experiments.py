@@ -15,6 +15,7 @@ from geoal.errors import ConfigError
 from geoal.experiments import EXPERIMENTS, StreamExperiment, experiment, get_experiment, register
 from geoal.oracle import Demonstration, Oracle
 from geoal.tracking import Tracker
+from tests.conftest import THREADS
 
 CENTRE, RADIUS = np.array([3.0, 1.0]), 1.5
 """The arc c(t) = CENTRE + RADIUS (cos πt, sin πt), t ∈ [0, 1] (all coordinates positive)."""
@@ -85,7 +86,7 @@ class ArcPoint(StreamExperiment):
 
 def arc_config(rounds: int = 1) -> ExperimentConfig:
     return ExperimentConfig(
-        name="arc-point", torch_threads=2, data=ArcPoint.Data(),
+        name="arc-point", torch_threads=THREADS, data=ArcPoint.Data(),
         model=ModelConfig(encoder_hidden=64, decoder_hidden=64, n_centres=24),
         train=TrainConfig(warmup_steps=200, rbf_steps=100, centre_refresh_every=50, max_retries=0),
         stream=StreamConfig(rounds=rounds, demo_frames=40, frames=16, geodesic_points=32,
@@ -94,12 +95,12 @@ def arc_config(rounds: int = 1) -> ExperimentConfig:
 
 
 @pytest.fixture(scope="module")
-def arc_run(prefect_api, tmp_path_factory):
+def arc_run(prefect_api, tmp_path_factory, sqlite_store):
     from flows.stream import stream_active_learning
 
     root = tmp_path_factory.mktemp("arc")
     cfg = arc_config()
-    uri = f"sqlite:///{root / 'store' / 'mlflow.db'}"
+    uri = sqlite_store(root / "store" / "mlflow.db")
     return cfg, Tracker(cfg.name, uri), stream_active_learning(cfg, uri=uri, outputs=str(root / "out"))
 
 

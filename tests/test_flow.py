@@ -3,15 +3,13 @@ MLflow sqlite store in a temporary folder. The flow runs twice (determinism)."""
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
 
-from geoal import report
+from geoal import cli, report
 from geoal.config import AcquisitionConfig
 from geoal.experiments import experiment
 from geoal.experiments.npz import Npz
@@ -25,7 +23,7 @@ REGISTERED = "tiny-best"
 
 
 @pytest.fixture(scope="session")
-def flow_runs(prefect_api, tmp_path_factory):
+def flow_runs(prefect_api, tmp_path_factory, sqlite_store):
     """(cfg, tracker, first result, second result): the tiny config run twice on the same
     points — generated toy data first, then the same arrays as a user's .npz file."""
     from flows.pool import pool_active_learning
@@ -38,7 +36,7 @@ def flow_runs(prefect_api, tmp_path_factory):
     data = experiment(cfg).dataset()
     np.savez(root / "mine.npz", train=data.train, test=data.test, pool=data.pool)
     user = cfg.model_copy(update={"data": Npz.Data(path=str(root / "mine.npz"))})
-    uri = f"sqlite:///{root / 'store' / 'mlflow.db'}"
+    uri = sqlite_store(root / "store" / "mlflow.db")
     runs = [pool_active_learning(c, uri=uri, outputs=str(root / "out"), register_as=register)
             for c, register in ((cfg, REGISTERED), (user, None))]
     return cfg, Tracker(cfg.name, uri), *runs
@@ -111,17 +109,23 @@ def test_the_same_seed_acquires_the_same_points(flow_runs):
     assert ra.tolist() == rb.tolist()
 
 
-def test_run_rejects_an_impossible_budget_before_any_run(tmp_path):
-    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
-    proc = subprocess.run(
-        [sys.executable, "-m", "geoal.cli", "run", "configs/toy-quick.yaml",
-         "--set", "acquisition.k=1000"],
-        capture_output=True, text=True, timeout=120, env={**os.environ, "MLFLOW_TRACKING_URI": uri},
-    )
-    assert proc.returncode == 2
-    assert proc.stderr.strip().splitlines()[-1].startswith("geoal: error: acquisition: 3 rounds")
-    assert "Traceback" not in proc.stderr
+def _refused(capsys, monkeypatch, tmp_path, argv: list[str]) -> str:
+    """``geoal ARGV`` in this process against a store that does not exist yet: exit status 2,
+    one line, no traceback, and no store created (nothing left behind). Returns the line."""
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{tmp_path / 'mlflow.db'}")
+    code = cli.main(argv)
+    err = capsys.readouterr().err
+    assert code == 2 and "Traceback" not in err
     assert not (tmp_path / "mlflow.db").exists()  # no store, no run left behind
+    last = err.strip().splitlines()[-1]
+    assert last.startswith("geoal: error: ")
+    return last
+
+
+def test_run_rejects_an_impossible_budget_before_any_run(tmp_path, capsys, monkeypatch):
+    last = _refused(capsys, monkeypatch, tmp_path,
+                    ["run", "configs/toy-quick.yaml", "--set", "acquisition.k=1000"])
+    assert last.startswith("geoal: error: acquisition: 3 rounds")
 
 
 @pytest.mark.parametrize(("override", "needle"), [
@@ -129,16 +133,11 @@ def test_run_rejects_an_impossible_budget_before_any_run(tmp_path):
     ("model.z_dim=3", "model.z_dim: the pendulum flow draws a 2-D latent map"),
     ("data.path=x.npz", "x.npz: no such data file"),  # the npz experiment, pool-based
 ])
-def test_pendulum_run_rejects_a_model_that_does_not_fit_before_any_run(tmp_path, override, needle):
-    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
-    proc = subprocess.run(
-        [sys.executable, "-m", "geoal.cli", "run", "configs/pendulum-quick.yaml", "--set", override],
-        capture_output=True, text=True, timeout=120, env={**os.environ, "MLFLOW_TRACKING_URI": uri},
-    )
-    assert proc.returncode == 2 and "Traceback" not in proc.stderr
-    last = proc.stderr.strip().splitlines()[-1]
-    assert last.startswith("geoal: error: ") and needle in last
-    assert not (tmp_path / "mlflow.db").exists()
+def test_pendulum_run_rejects_a_model_that_does_not_fit_before_any_run(tmp_path, capsys,
+                                                                       monkeypatch, override,
+                                                                       needle):
+    assert needle in _refused(capsys, monkeypatch, tmp_path,
+                              ["run", "configs/pendulum-quick.yaml", "--set", override])
 
 
 def test_the_curves_tag_equals_the_metric_histories(flow_runs):
@@ -262,6 +261,27 @@ def test_runs_carry_their_datasets_and_the_parent_its_description(flow_runs):
     assert first.headline.startswith(f"{best} has the lowest error AUC")
 
 
+def test_every_run_records_what_ran(flow_runs):
+    """The resolved precision and device, versions, CPU and threads: tags on the parent and
+    every lane; the precision and device also in run.json, where a resume compares them."""
+    import json
+
+    import torch
+
+    from geoal import machine
+
+    cfg, tracker, first, _ = flow_runs
+    want = machine.runtime_tags(cfg)
+    assert want["runtime.precision"] in ("32-true", "bf16-mixed")
+    for run in [tracker.client.get_run(first.parent_run_id), *tracker.children(first.parent_run_id)]:
+        got = {k: v for k, v in run.data.tags.items() if k.startswith("runtime.")}
+        assert got == want, run.info.run_name
+    assert want["runtime.torch"] == torch.__version__
+    record = json.loads((Path(first.out) / "run.json").read_text())
+    assert record["runtime"] == machine.resolved(cfg) == {
+        "precision": want["runtime.precision"], "device": want["runtime.device"]}
+
+
 def test_the_prefect_flow_run_is_named_logs_progress_and_publishes_artifacts(flow_runs):
     """In the Prefect API: the flow run is named after the config and its digest, its task runs
     include the data task, geoal's progress lines are in its logs, and it published the
@@ -297,7 +317,8 @@ def test_the_prefect_flow_run_is_named_logs_progress_and_publishes_artifacts(flo
     assert run_url(tracker.uri, tracker.experiment_id, first.parent_run_id) in keyed["tiny-mlflow"]
 
 
-def test_scheduled_runs_advance_their_seeds_and_skip_a_repeat(prefect_api, tmp_path, capsys, monkeypatch):
+def test_scheduled_runs_advance_their_seeds_and_skip_a_repeat(prefect_api, tmp_path, capsys, monkeypatch,
+                                                            sqlite_store):
     """`geoal serve --seeds-per-run 1`: each run takes the next seed no finished run of the
     config has run, and `geoal compare` pools them into one table (one config); a scheduled
     run that would repeat a finished one bit for bit is skipped, writing nothing."""
@@ -307,7 +328,7 @@ def test_scheduled_runs_advance_their_seeds_and_skip_a_repeat(prefect_api, tmp_p
     cfg = tiny_config(warmup_steps=60, rbf_steps=60, max_retries=0).model_copy(update={
         "name": "nightly", "data": Toy.Data(n_train=400, n_test=200, n_pool=200),
         "acquisition": AcquisitionConfig(strategies=("mf", "random"), seeds=(0,), k=4, rounds=1)})
-    uri, out = f"sqlite:///{tmp_path / 'mlflow.db'}", str(tmp_path / "out")
+    uri, out = sqlite_store(tmp_path / "mlflow.db"), str(tmp_path / "out")
     nights = [pool_active_learning(cfg, uri=uri, outputs=out, seeds_per_run=1, skip_repeats=True)
               for _ in range(2)]
     tracker = Tracker(cfg.name, uri)

@@ -21,6 +21,7 @@ from geoal.data.panda import (
 from geoal.data.retime import Timed, min_jerk, retime, rms_jerk
 from geoal.errors import DataError
 from geoal.experiments.panda import PandaOracle, check_demonstrations, motion_video
+from tests.conftest import THREADS
 
 TARGETS = Layout().targets
 WALL_CENTRE = Layout().obstacles[0].centre
@@ -219,7 +220,7 @@ def tiny_panda():
     from geoal.experiments.panda import Panda
 
     return ExperimentConfig(
-        name="tiny-panda", torch_threads=2, data=Panda.Data(demos_per_target=5),
+        name="tiny-panda", torch_threads=THREADS, data=Panda.Data(demos_per_target=5),
         model=ModelConfig(x_dim=7, encoder_hidden=64, decoder="residual", decoder_hidden=32,
                           decoder_layers=2, mean_activation="softplus", n_centres=32),
         train=TrainConfig(lr=1e-3, batch_size=150, warmup_steps=300, rbf_steps=100, warmup_std=0.05,
@@ -231,13 +232,13 @@ def tiny_panda():
 
 
 @pytest.fixture(scope="module")
-def panda_run(prefect_api, tmp_path_factory):
+def panda_run(prefect_api, tmp_path_factory, sqlite_store):
     from flows.stream import stream_active_learning
     from geoal.tracking import Tracker
 
     root = tmp_path_factory.mktemp("panda")
     cfg = tiny_panda()
-    uri = f"sqlite:///{root / 'store' / 'mlflow.db'}"
+    uri = sqlite_store(root / "store" / "mlflow.db")
     result = stream_active_learning(cfg, uri=uri, outputs=str(root / "out"))
     return cfg, Tracker(cfg.name, uri), result
 

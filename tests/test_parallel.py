@@ -18,17 +18,18 @@ METRICS = ["test_recon_error", "train_neg_bound", "tau", "alpha", "n_train"]
 
 
 @pytest.fixture(scope="module")
-def both_runners(prefect_api, tmp_path_factory):
+def both_runners(prefect_api, tmp_path_factory, sqlite_store):
     from flows.pool import pool_active_learning
 
     root = tmp_path_factory.mktemp("parallel")
-    cfg = tiny_config(warmup_steps=100, rbf_steps=100, max_retries=0).model_copy(update={
+    # the runners must agree bit for bit however long a training is: 60 + 60 steps suffice
+    cfg = tiny_config(warmup_steps=60, rbf_steps=60, max_retries=0).model_copy(update={
         "name": "parallel", "torch_threads": 1,
         "data": Toy.Data(n_train=600, n_test=300, n_pool=300),
         "acquisition": AcquisitionConfig(strategies=("mf", "max_entropy", "random"), seeds=(0, 1),
                                          k=4, rounds=2),
     })
-    uri = f"sqlite:///{root / 'mlflow.db'}"
+    uri = sqlite_store(root / "mlflow.db")
     runners = {"sequential": RunnerConfig(kind="sequential"),
                "dask": RunnerConfig(kind="dask", workers=2)}
     out = {kind: pool_active_learning(cfg.model_copy(update={"runner": r}),
@@ -85,8 +86,8 @@ def _writer(uri: str, run_id: str, n: int) -> None:
         tracker.log_metrics(run_id, {"a": step, "b": 2.0 * step, "c": -step}, step=step)
 
 
-def test_concurrent_writers_lose_no_metric_point(tmp_path):
-    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+def test_concurrent_writers_lose_no_metric_point(tmp_path, sqlite_store):
+    uri = sqlite_store(tmp_path / "mlflow.db")
     tracker = Tracker("writers", uri)  # the database and experiment exist before the fan-out
     parent = tracker.start_parent("writers", {"n": 1})
     runs = [tracker.start_child(parent, f"w{i}", {"seed": i}) for i in range(4)]

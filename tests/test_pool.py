@@ -87,8 +87,8 @@ def test_across_runs_pairs_within_a_run_and_counts_a_rerun_once():
     assert list(table.index) == ["random", "mf"]  # by AUC: random 1.0, mf 1.375
 
 
-def test_tracker_round_trips_runs_metrics_and_files(tmp_path):
-    uri = f"sqlite:///{tmp_path / 'store' / 'mlflow.db'}"
+def test_tracker_round_trips_runs_metrics_and_files(tmp_path, sqlite_store):
+    uri = sqlite_store(tmp_path / "store" / "mlflow.db")
     tr = Tracker("exp", uri)
     assert Tracker("exp", uri).experiment_id == tr.experiment_id  # found, not duplicated
     parent = tr.start_parent("p", {"a": {"b": 1, "c": [1, 2]}, "name": "exp"})

@@ -1,7 +1,9 @@
 """Resume after a crash: ``geoal run`` is SIGKILLed mid-run (the whole process group, as when a
 machine dies), the same command is run again, and it must continue the run — no finished round
 recomputed, no acquired point lost or duplicated, the final curves equal to those of an
-uninterrupted run. Real subprocesses, a real MLflow sqlite store, Prefect's temporary API."""
+uninterrupted run. Real subprocesses (the crashed run and its rerun), a real MLflow sqlite
+store, a real Prefect API (the test harness's, shared with the uninterrupted reference run,
+which runs in this process)."""
 
 from __future__ import annotations
 
@@ -18,7 +20,7 @@ import pandas as pd
 import pytest
 import yaml
 
-from geoal.config import AcquisitionConfig, StreamConfig
+from geoal.config import AcquisitionConfig, StreamConfig, load_config
 from geoal.oracle import Demonstration, Oracle
 from geoal.store import RunStore
 from geoal.tracking import Tracker
@@ -42,9 +44,11 @@ def _cmd(config: Path) -> list[str]:
     return [sys.executable, "-m", "geoal.cli", "run", str(config)]
 
 
-def _env(root: Path, name: str) -> dict:
-    return {**os.environ, "CI": "true", "MLFLOW_TRACKING_URI": f"sqlite:///{root / name / 'mlflow.db'}",
-            "GEOAL_OUTPUTS": str(root / name / "out")}
+def _env(root: Path, name: str, uri: str) -> dict:
+    from prefect.settings import PREFECT_API_URL
+
+    return {**os.environ, "CI": "true", "MLFLOW_TRACKING_URI": uri,
+            "GEOAL_OUTPUTS": str(root / name / "out"), "PREFECT_API_URL": PREFECT_API_URL.value()}
 
 
 def _lane_rounds(folder: Path) -> dict[str, int]:
@@ -53,15 +57,16 @@ def _lane_rounds(folder: Path) -> dict[str, int]:
 
 
 @pytest.fixture(scope="module")
-def crashed_and_resumed(tmp_path_factory):
+def crashed_and_resumed(prefect_api, tmp_path_factory, sqlite_store):
+    from flows.pool import pool_active_learning
+
     root = tmp_path_factory.mktemp("resume")
     config = root / "resume.yaml"
     config.write_text(yaml.safe_dump(CONFIG))
-    reference = subprocess.run(_cmd(config), env=_env(root, "reference"), capture_output=True,
-                               text=True, timeout=600)
-    assert reference.returncode == 0, reference.stderr[-2000:]
+    pool_active_learning(load_config(config), uri=sqlite_store(root / "reference" / "mlflow.db"),
+                         outputs=str(root / "reference" / "out"))
 
-    env = _env(root, "crash")
+    env = _env(root, "crash", sqlite_store(root / "crash" / "mlflow.db"))
     proc = subprocess.Popen(_cmd(config), env=env, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL, start_new_session=True)
     runs_root = Path(env["GEOAL_OUTPUTS"]) / "resume"

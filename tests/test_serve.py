@@ -46,10 +46,10 @@ def _wait(predicate, timeout: float, what: str):
     raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
 
 
-def test_a_served_deployment_runs_on_its_schedule(tmp_path):
+def test_a_served_deployment_runs_on_its_schedule(tmp_path, sqlite_store):
     port = _free_port()
     api = f"http://127.0.0.1:{port}/api"
-    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    uri = sqlite_store(tmp_path / "mlflow.db")
     env = {**os.environ, "CI": "true", "PREFECT_HOME": str(tmp_path / "prefect"),
            "PREFECT_API_URL": api, "MLFLOW_TRACKING_URI": uri, "GEOAL_OUTPUTS": str(tmp_path / "out")}
     config = tmp_path / "served.yaml"

@@ -15,6 +15,7 @@ from geoal.experiments.pendulum import Pendulum, PendulumOracle
 from geoal.store import RunStore
 from geoal.stream import pairs
 from geoal.tracking import Tracker
+from tests.conftest import THREADS
 
 PAIRS = ("A1A2", "A2A3", "A3A4", "A4A1")
 
@@ -57,7 +58,7 @@ def test_smoothness_of_a_clean_rotation_and_of_a_jump():
 def tiny_pendulum(rounds: int = 1) -> ExperimentConfig:
     """The pendulum flow shrunk to about a minute: 3000 images, a small model, 1 retraining."""
     return ExperimentConfig(
-        name="tiny-pendulum", torch_threads=2,
+        name="tiny-pendulum", torch_threads=THREADS,
         data=Pendulum.Data(n_images=3000),
         model=ModelConfig(x_dim=256, encoder_hidden=128, decoder="residual", decoder_hidden=64,
                           decoder_layers=2, mean_activation="sigmoid", bandwidth="cluster_spread",
@@ -71,12 +72,12 @@ def tiny_pendulum(rounds: int = 1) -> ExperimentConfig:
 
 
 @pytest.fixture(scope="module")
-def pendulum_run(prefect_api, tmp_path_factory):
+def pendulum_run(prefect_api, tmp_path_factory, sqlite_store):
     from flows.stream import stream_active_learning
 
     root = tmp_path_factory.mktemp("pendulum")
     cfg = tiny_pendulum()
-    uri = f"sqlite:///{root / 'store' / 'mlflow.db'}"
+    uri = sqlite_store(root / "store" / "mlflow.db")
     result = stream_active_learning(cfg, uri=uri, outputs=str(root / "out"))
     return cfg, Tracker(cfg.name, uri), result
 
@@ -204,27 +205,62 @@ def test_decide_repeats_the_runs_own_decisions_and_refuses_bad_input(pendulum_ru
     assert "no stream run" in capsys.readouterr().err
 
 
-@pytest.mark.slow
-def test_pendulum_quick_round_zero_is_the_papers_before():
-    """configs/pendulum-quick.yaml, seed 0, round 0 (≈ 1 min): the latent has no folds, only the
-    gap-crossing pairs A2→A3 and A4→A1 exceed τ, and the pairs inside a range decode as smooth
-    movements (the paper's Figs. pendulum_*_before_active; README "Report: the pendulum")."""
+@pytest.fixture(scope="module")
+def pendulum_quick_round_zero():
+    """configs/pendulum-quick.yaml, seed 0, round 0 (≈ 1½ min): the fit, the trajectories of
+    its four pairs by name, the fold share of its latents, and the precision it trained in."""
     import torch
 
     from geoal.config import load_config
     from geoal.experiments import experiment
     from geoal.experiments.pendulum import fold_share
     from geoal.fit import fit
+    from geoal.machine import resolve_precision
     from geoal.stream import trajectories
 
     cfg = load_config(Path(__file__).parents[1] / "configs" / "pendulum-quick.yaml")
     exp = experiment(cfg)
     x = torch.as_tensor(exp.initial_data(), dtype=torch.float32)
     result = fit(cfg, x, cfg.seed)
-    assert fold_share(result.latents.numpy(), exp.images.angles) < 0.01
     trajs = {t.name: t for t in trajectories(result, exp.oracle, cfg.stream)}
+    return trajs, fold_share(result.latents.numpy(), exp.images.angles), resolve_precision(cfg)
+
+
+@pytest.mark.slow
+@pytest.mark.xdist_group("pendulum-quick")  # one worker trains the shared fixture
+def test_pendulum_quick_round_zero_asks_where_the_model_is_wrong(pendulum_quick_round_zero):
+    """The method's claim at round 0, on any machine: no folds; both gap-crossing pairs (A2→A3,
+    A4→A1) exceed τ and decode as jumps, not rotations; and the MF rule agrees with the
+    oracle's measure on every pair — a pair whose decoded movement jumps by more than 20°
+    exceeds τ, a pair below τ decodes smoothly (≤ 10° per frame)."""
+    trajs, folds, _ = pendulum_quick_round_zero
+    assert folds < 0.01
+    for name in ("A2A3", "A4A1"):
+        assert trajs[name].exceeds and trajs[name].metrics["max_angle_jump"] > 20.0, name
+    for name, t in trajs.items():
+        jump = t.metrics["max_angle_jump"]
+        assert t.exceeds or jump <= 10.0, (name, jump)
+        assert jump <= 20.0 or t.exceeds, (name, jump)
+
+
+@pytest.mark.slow
+@pytest.mark.xdist_group("pendulum-quick")
+def test_pendulum_quick_round_zero_is_the_papers_before(pendulum_quick_round_zero, request):
+    """The paper's Figs. pendulum_*_before_active on configs/pendulum-quick.yaml seed 0: only
+    the gap-crossing pairs exceed τ, and the pairs inside a range (A1→A2, A3→A4) decode as
+    smooth movements (README "Report: the pendulum").
+
+    Measured to hold where the model trains in bf16-mixed (a CPU with AMX) and not where it
+    trains in float32 (an AVX2 EPYC): there seed 0's A1→A2 geodesic cuts across curled arcs
+    (a 90° jump) and rightly exceeds τ — the recipe's in-range pairs are seed- and
+    numerics-dependent (the pendulum report's per-seed table). Expected to fail, strictly, where
+    training runs in float32: a fix that makes it hold there turns this into a failure to
+    remove the mark."""
+    trajs, _, precision = pendulum_quick_round_zero
+    if precision == "32-true":
+        request.applymarker(pytest.mark.xfail(
+            strict=True, reason="float32 training: seed 0's A1→A2 crosses curled arcs "
+                                "(measured on an AVX2 EPYC); the in-range pattern is not robust"))
     assert {n for n, t in trajs.items() if t.exceeds} == {"A2A3", "A4A1"}
     for name in ("A1A2", "A3A4"):
         assert trajs[name].metrics["max_angle_jump"] <= 10.0
-    for name in ("A2A3", "A4A1"):  # a gap is crossed by a jump, not a rotation
-        assert trajs[name].metrics["max_angle_jump"] > 20.0

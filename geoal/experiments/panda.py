@@ -203,6 +203,25 @@ class Obstacle(Strict):
 _DEFAULT = Layout()
 
 
+_DEMOS: dict[tuple[str, int], tuple[PandaDemo, ...]] = {}
+
+
+def _reaching_demos(data: Panda.Data, seed: int) -> tuple[PandaDemo, ...]:
+    """`reaching_demos` of a scene config, computed once per process: the pre-run check, the
+    data task and the oracle each build the experiment, and the demonstrator's inverse
+    kinematics is most of the Panda's set-up (deterministic in ``data`` and ``seed``; the
+    arrays are made read-only, as they are shared)."""
+    key = (data.model_dump_json(), seed)
+    if key not in _DEMOS:
+        demos = reaching_demos(PandaScene(data.layout()), data.demos_per_target, data.rate_hz,
+                               seed=seed)
+        for demo in demos:
+            demo.q.setflags(write=False)
+        _DEMOS.clear()  # one scene config at a time is what a process runs
+        _DEMOS[key] = tuple(demos)
+    return _DEMOS[key]
+
+
 @register
 class Panda(StreamExperiment):
     """Stream-based active learning on the simulated Panda."""
@@ -271,8 +290,7 @@ class Panda(StreamExperiment):
     def demos(self) -> list[PandaDemo]:
         """The reaching demonstrations (the initial data)."""
         d = self.cfg.data
-        return reaching_demos(self.scene, d.demos_per_target, d.rate_hz,
-                              seed=self.cfg.seed if d.seed is None else d.seed)
+        return list(_reaching_demos(d, self.cfg.seed if d.seed is None else d.seed))
 
     def make_oracle(self) -> PandaOracle:
         d = self.cfg.data

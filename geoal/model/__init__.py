@@ -12,7 +12,16 @@ from geoal.errors import CalibrationError, CheckpointError
 from geoal.model.bound import iwae_bound, log_normal_diag, log_standard_normal
 from geoal.model.calibration import AlphaCalibration, calibrate_alpha, with_alpha
 from geoal.model.iwae import IWAE, load_model, reconstruction_error, save_model
-from geoal.model.training import TrainResult, train_iwae
+
+
+def __getattr__(name: str):
+    """`train_iwae` and `TrainResult` load Lightning: imported on first use, so that the model,
+    its checkpoints and the geometry load without it."""
+    if name in ("train_iwae", "TrainResult"):
+        from geoal.model import training
+
+        return getattr(training, name)
+    raise AttributeError(f"module 'geoal.model' has no attribute {name!r}")
 
 __all__ = [
     "iwae_bound",

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from sklearn.cluster import KMeans
 from torch import nn
 from torch.nn import functional as F
 
@@ -159,6 +158,8 @@ class RBFPrecision(nn.Module):
                 f"{latents.shape[0]} training points cannot place {n_centres} RBF centres: "
                 "lower model.n_centres"
             )
+        from sklearn.cluster import KMeans  # 1.7 s to import: only where centres are placed
+
         data = latents.detach().double().cpu().numpy()
         if warm:
             km = KMeans(n_centres, init=self.centres.double().cpu().numpy(), n_init=1)
