@@ -323,3 +323,50 @@ def test_constant_speed_equalises_the_length_under_the_map():
                                                dtype=torch.float64), atol=1e-12, rtol=0)
     steps = (f(points[1:]) - f(points[:-1])).norm(dim=-1)
     torch.testing.assert_close(steps, torch.ones(4, dtype=torch.float64), atol=1e-12, rtol=0)
+
+
+def test_subdivide_puts_equally_spaced_points_on_every_segment():
+    from geoal.geometry.curve import subdivide
+
+    p = torch.tensor([[0.0, 0.0], [1.0, 0.0], [1.0, 2.0]], dtype=torch.float64)
+    assert subdivide(p, 1) is p
+    q = subdivide(p, 4)  # (2·4 + 1, 2)
+    expected = torch.tensor([[0, 0], [0.25, 0], [0.5, 0], [0.75, 0], [1, 0],
+                             [1, 0.5], [1, 1], [1, 1.5], [1, 2]], dtype=torch.float64)
+    torch.testing.assert_close(q, expected, atol=0, rtol=0)
+
+
+@pytest.mark.parametrize("s", [1, 3])
+def test_gauss_newton_system_is_the_residuals_jacobian_squared(s):
+    """H = JᵣᵀJᵣ and g = Jᵣᵀr of the subdivided curve's residuals r_m = f(q_{m+1}) − f(q_m)
+    over the interior points, with Jᵣ from torch.autograd."""
+    from geoal.geometry.curve import subdivide
+    from geoal.geometry.geodesic import _block_system
+
+    f = _mlp(2, 5, 3)
+    p = torch.randn(6, 2, dtype=torch.float64)
+
+    def residuals(inner: torch.Tensor) -> torch.Tensor:  # ((T − 2)·d,) → ((T − 1)·s·D,)
+        y = f(subdivide(torch.cat([p[:1], inner.view(-1, 2), p[-1:]]), s))
+        return (y[1:] - y[:-1]).flatten()
+
+    inner = p[1:-1].flatten()
+    Jr = autograd_jacobian(residuals, inner)  # (R·D, (T − 2)·d)
+    q = subdivide(p, s)
+    H, g = _block_system(jacobian(f, q), (f(q)[1:] - f(q)[:-1]), s)
+    torch.testing.assert_close(H, Jr.T @ Jr, atol=1e-12, rtol=0)
+    torch.testing.assert_close(g, Jr.T @ residuals(inner), atol=1e-12, rtol=0)
+
+
+def test_value_and_jacobian_of_a_plain_map_and_of_the_embedding(trained_toy):
+    from geoal.geometry.metric import value_and_jacobian
+
+    z = torch.randn(9, 2, dtype=torch.float64)
+    y, J = value_and_jacobian(sphere, z)
+    torch.testing.assert_close(y, sphere(z), atol=0, rtol=0)
+    torch.testing.assert_close(J, jacobian(sphere, z), atol=0, rtol=0)
+    f = trained_toy[0].model.embedding
+    zf = z.float()
+    y, J = value_and_jacobian(f, zf)
+    torch.testing.assert_close(y, f(zf), atol=1e-6, rtol=1e-6)
+    torch.testing.assert_close(J, f.jacobian(zf), atol=0, rtol=0)

@@ -1,9 +1,9 @@
 """Riemannian geometry of a latent space under a differentiable map f: (B, d) → (B, D).
 
 Imports torch only (and scipy for the graph solver). Public API (stable names, see docs/ARCHITECTURE.md):
-    jacobian, metric_tensor, log_magnification_factor, magnification_factor,
-    log_mf_grid                                                               (metric.py)
-    curve_length, curve_energy, resample, constant_speed                      (curve.py)
+    jacobian, value_and_jacobian, metric_tensor, log_magnification_factor,
+    magnification_factor, log_mf_grid                                         (metric.py)
+    curve_length, curve_energy, subdivide, resample, constant_speed           (curve.py)
     geodesic, Geodesic, GeodesicOptions, GeodesicError                        (geodesic.py)
     LatentGraph                                                               (graph.py)
 """
@@ -14,6 +14,7 @@ from geoal.geometry.curve import (
     curve_length,
     resample,
     straight_line,
+    subdivide,
 )
 from geoal.geometry.geodesic import Geodesic, GeodesicError, GeodesicOptions, geodesic
 from geoal.geometry.graph import LatentGraph
@@ -24,10 +25,12 @@ from geoal.geometry.metric import (
     log_mf_grid,
     magnification_factor,
     metric_tensor,
+    value_and_jacobian,
 )
 
 __all__ = [
     "jacobian",
+    "value_and_jacobian",
     "half_logdet_of_jacobian",
     "metric_tensor",
     "log_magnification_factor",
@@ -36,6 +39,7 @@ __all__ = [
     "curve_length",
     "curve_energy",
     "resample",
+    "subdivide",
     "constant_speed",
     "straight_line",
     "geodesic",

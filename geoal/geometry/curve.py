@@ -6,7 +6,8 @@ them. Under f the curve's length (paper eq. length_final, discretised) and energ
     L = Σ_i ‖f(p_{i+1}) − f(p_i)‖,        E = (T − 1) Σ_i ‖f(p_{i+1}) − f(p_i)‖²,
 
 with E ≥ L² and equality iff the points are equally spaced under f; minimising E over the
-interior points gives a constant-speed geodesic.
+interior points gives a constant-speed geodesic. `subdivide` puts s − 1 points on each segment,
+so that the energy of the subdivided curve sums s chords per segment under f.
 """
 
 from __future__ import annotations
@@ -32,6 +33,16 @@ def curve_energy(f: Map, points: torch.Tensor) -> torch.Tensor:
     """(T − 1) Σ ‖f(p_{i+1}) − f(p_i)‖², differentiable in the points: (T, d) → ()."""
     y = f(points)  # (T, D)
     return (points.shape[0] - 1) * (y[1:] - y[:-1]).pow(2).sum()
+
+
+def subdivide(points: torch.Tensor, s: int) -> torch.Tensor:
+    """The curve (T, d) with s − 1 equally spaced points inserted on each segment:
+    ((T − 1) s + 1, d), a linear function of the points (s = 1 returns them)."""
+    if s == 1:
+        return points
+    a = torch.arange(s, dtype=points.dtype, device=points.device).div(s).view(1, s, 1)  # (1, s, 1)
+    inner = points[:-1].unsqueeze(1) + a * (points[1:] - points[:-1]).unsqueeze(1)  # (T−1, s, d)
+    return torch.cat([inner.reshape(-1, points.shape[1]), points[-1:]])
 
 
 def resample(points: torch.Tensor, n: int, f: Map | None = None) -> torch.Tensor:

@@ -1,14 +1,16 @@
 """Geodesics: shortest curves between two latents under the pull-back metric of f.
 
-`geodesic(f, z0, z1, method=...)` minimises the discretised energy
-E = (T − 1) Σ ‖f(p_{i+1}) − f(p_i)‖² (see `geoal.geometry.curve`) and reports the length.
+`geodesic(f, z0, z1, method=...)` minimises a discretised energy
+E = (T − 1) Σ ‖f(p_{i+1}) − f(p_i)‖² of a curve (see `geoal.geometry.curve`) and reports the
+length.
 
 Methods:
 
 * ``nn`` — the paper's solver (Section methods-geodesic): a small network curve with the ends
   fixed by construction, γ(t) = (1 − t) z0 + t z1 + t (1 − t) g_θ(t), trained with Adam on E.
-* ``discrete`` — the T − 2 interior points of a piecewise-linear curve, optimised on E by
-  L-BFGS with a strong-Wolfe line search, from the straight line.
+* ``discrete`` — the T − 2 interior points of a piecewise-linear curve, optimised by
+  Levenberg–Marquardt (Gauss–Newton with damping) on the energy of the curve subdivided into
+  ``energy_subdivisions`` chords per segment, from the straight line.
 * ``graph`` — Dijkstra on a latent graph whose edges are weighted by their length under f: a
   grid over a box (default), or the k-NN graph of given latents.
 * ``graph+discrete`` (default) — the graph path as warm start, refined by ``discrete``.
@@ -27,9 +29,20 @@ import torch
 from torch import nn
 
 from geoal.errors import GeodesicError
-from geoal.geometry.curve import curve_energy, resample, segment_lengths, straight_line
+from geoal.geometry.curve import (
+    curve_energy,
+    resample,
+    segment_lengths,
+    straight_line,
+    subdivide,
+)
 from geoal.geometry.graph import LatentGraph
-from geoal.geometry.metric import METRIC_EPS, Map, log_magnification_factor
+from geoal.geometry.metric import (
+    METRIC_EPS,
+    Map,
+    half_logdet_of_jacobian,
+    value_and_jacobian,
+)
 
 METHODS = ("graph+discrete", "discrete", "nn", "graph")
 
@@ -41,15 +54,16 @@ class GeodesicOptions:
     mf_points: int = 1024
     """Points at which length and MF are evaluated, equally spaced in latent arc length; the
     MF spacing is (latent length) / (mf_points − 1) and is reported with the result."""
-    max_iter: int = 300
-    """L-BFGS iterations of ``discrete`` (in total)."""
-    checkpoint_every: int = 10
-    """Iterations between energy checkpoints (``discrete``) / ×10 steps (``nn``)."""
-    tol: float = 1e-4
-    """A checkpoint of ``discrete`` counts as shorter when it shortens the dense length by at
-    least this fraction."""
-    patience: int = 5
-    """Stop ``discrete`` after this many checkpoints in a row that were not shorter."""
+    max_iter: int = 50
+    """Levenberg–Marquardt iterations of ``discrete``, at most."""
+    tol: float = 1e-3
+    """``discrete`` stops after an iteration that lowers the energy by less than this fraction
+    (the dense length then moves by less than a tenth of that)."""
+    energy_subdivisions: int = 4
+    """Chords per segment of the energy ``discrete`` minimises (`_discrete`); 1 is the energy
+    of the T points alone."""
+    trace_every: int = 100
+    """Adam steps of ``nn`` between entries of its energy trace."""
     nn_steps: int = 1500
     """Adam steps of ``nn``."""
     nn_lr: float = 1e-2
@@ -82,7 +96,8 @@ class Geodesic:
     length: float
     """Length under f, measured on the dense resampling."""
     energy: float
-    """Discretised energy of ``points``: (T − 1) Σ ‖f(p_{i+1}) − f(p_i)‖²."""
+    """Energy of ``points`` subdivided into ``energy_subdivisions`` chords per segment (what
+    ``discrete`` minimises; `geoal.geometry.curve.curve_energy` of `subdivide`)."""
     t: torch.Tensor
     """(M,) parameter of the dense samples: fraction of latent arc length, 0 … 1."""
     mf: torch.Tensor
@@ -110,11 +125,16 @@ class Geodesic:
 
 
 def _measure(f: Map, points: torch.Tensor, opts: GeodesicOptions):
-    """Dense resampling: length under f, and MF, at ``mf_points`` latent-equispaced points."""
+    """Dense resampling: length under f, and MF, at ``mf_points`` latent-equispaced points —
+    both from one pass of f and its Jacobian (`value_and_jacobian`), G formed in float64
+    (`half_logdet_of_jacobian`). A `geoal.model.Embedding` evaluates J in the curve's dtype
+    (float32 for a trained model) rather than in float64 as the MF maps do: the max MF along a
+    curve is a well-conditioned G, and the pass is 2× cheaper."""
     dense = resample(points.detach(), opts.mf_points)  # (M, d)
     with torch.no_grad():
-        length = float(segment_lengths(f, dense).sum())
-        mf = torch.exp(log_magnification_factor(f, dense, eps=opts.metric_eps))
+        y, J = value_and_jacobian(f, dense)  # (M, D), (M, D, d)
+        length = float((y[1:] - y[:-1]).norm(dim=-1).sum())
+        mf = torch.exp(half_logdet_of_jacobian(J, eps=opts.metric_eps))
     step = (dense[1:] - dense[:-1]).norm(dim=-1)
     cum = torch.cat([step.new_zeros(1), step.cumsum(0)])
     total = float(cum[-1])
@@ -130,50 +150,106 @@ def _dense_length(f: Map, points: torch.Tensor, opts: GeodesicOptions) -> float:
 # ---------------------------------------------------------------------------- solvers
 
 
-def _discrete(f: Map, start: torch.Tensor, start_length: float, opts: GeodesicOptions):
-    """L-BFGS on the interior points, from ``start``.
+def _block_system(J: torch.Tensor, r: torch.Tensor, s: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Gauss–Newton system of the subdivided energy in the interior points of a (T, d) curve.
 
-    Every ``checkpoint_every`` iterations the curve's dense length (the length `geodesic`
-    reports) is measured; the curve with the shortest one is kept, and the solver stops after
-    ``patience`` checkpoints in a row that did not shorten it by ``tol``. Lowering the energy of
-    T points further can cut corners between them through high-MF regions and lengthen the dense
-    curve: on the pendulum's round-0 model, 300 iterations took A2→A3 from 42.6 to 82 while its
-    shortest checkpoint, the third, was 42.2 (`benchmarks/bench_decision.py`).
+    Residual m of the subdivided curve q = `subdivide`(p, s) is r_m = f(q_{m+1}) − f(q_m); it
+    lies on segment k = m // s, between the fractions a0 = (m mod s)/s and a1 = a0 + 1/s, so
+    ∂r_m/∂p_k = (1 − a1) J(q_{m+1}) − (1 − a0) J(q_m) and ∂r_m/∂p_{k+1} = a1 J(q_{m+1}) − a0 J(q_m):
+    every residual touches two consecutive points, and H = Σ_m L_mᵀ L_m is block-tridiagonal.
+
+    Args:
+        J: (M, D, d) Jacobians at the M = (T − 1) s + 1 subdivided points, float64.
+        r: (M − 1, D) residuals, float64.
+        s: chords per segment.
 
     Returns:
-        The kept curve (T, d), the iterations run, and the energy at each checkpoint.
+        H ((T − 2) d, (T − 2) d) and the gradient g ((T − 2) d,) of ½ Σ ‖r_m‖².
     """
-    z0, z1 = start[:1].detach(), start[-1:].detach()
-    inner = start[1:-1].detach().clone().requires_grad_(True)  # (T-2, d)
-    opt = torch.optim.LBFGS(
-        [inner], lr=1.0, max_iter=opts.checkpoint_every, line_search_fn="strong_wolfe"
-    )
+    R, d = len(r), J.shape[-1]
+    T = R // s + 1
+    a0 = torch.arange(s, dtype=J.dtype).div(s).repeat(T - 1).view(R, 1, 1)  # (R, 1, 1)
+    a1 = a0 + 1.0 / s
+    seg = torch.arange(T - 1).repeat_interleave(s)  # (R,)
+    L = torch.cat([(1 - a1) * J[1:] - (1 - a0) * J[:-1], a1 * J[1:] - a0 * J[:-1]], 2)  # (R, D, 2d)
+    LtL = L.transpose(1, 2) @ L  # (R, 2d, 2d)
+    Ltr = (L.transpose(1, 2) @ r.unsqueeze(-1)).squeeze(-1)  # (R, 2d)
+    H = J.new_zeros(T, T, d, d)
+    g = J.new_zeros(T, d)
+    for bi in range(2):
+        g.index_add_(0, seg + bi, Ltr[:, bi * d:(bi + 1) * d])
+        for bj in range(2):
+            H.index_put_((seg + bi, seg + bj), LtL[:, bi * d:(bi + 1) * d, bj * d:(bj + 1) * d],
+                         accumulate=True)
+    n = (T - 2) * d  # the ends are fixed
+    return H[1:-1, 1:-1].permute(0, 2, 1, 3).reshape(n, n), g[1:-1].reshape(n)
 
-    def curve() -> torch.Tensor:
-        return torch.cat([z0, inner, z1])
 
-    def closure() -> torch.Tensor:
-        opt.zero_grad()
-        e = curve_energy(f, curve())
-        e.backward()
-        return e
+def _discrete(f: Map, start: torch.Tensor, opts: GeodesicOptions):
+    """Levenberg–Marquardt on the interior points, from ``start``, minimising the energy of the
+    curve subdivided into ``opts.energy_subdivisions`` chords per segment (`subdivide`).
+
+    The energy is a sum of squares, so Gauss–Newton's H = Σ LᵀL (`_block_system`) uses the
+    Jacobians only, and converges in a few iterations where L-BFGS on the same energy takes
+    hundreds of evaluations. A step is kept only if it lowers the energy (the damping λ grows
+    until one does, Nielsen's update after one that does); the solver stops when a step lowers
+    the energy by less than the fraction ``opts.tol``, or when no damping finds a lower energy.
+
+    Subdividing is a choice of discretisation: the energy of the T points alone (s = 1) rewards
+    curves whose chords jump across regions where f bends — the chord of a curved image is shorter
+    than the image — and its minimum can be longer, measured densely, than its start (on the
+    pendulum's round-0 model A1→A2 went from 12.3 to 12.5 while its dense length passed 11.4 on
+    the way). With four chords per segment the dense length falls with the energy
+    (`benchmarks/bench_decision.py`).
+
+    Returns:
+        The curve (T, d), the iterations run, and the energy after each of them.
+    """
+    s = opts.energy_subdivisions
+    p = start.detach().clone()
+    T, d = p.shape
+    scale = (T - 1) * s  # the energy's factor: (M − 1) Σ ‖r_m‖²
+
+    def energy(points: torch.Tensor) -> float:
+        with torch.no_grad():
+            y = f(subdivide(points, s)).double()
+        return scale * float((y[1:] - y[:-1]).pow(2).sum())
 
     with torch.no_grad():
-        trace = [float(curve_energy(f, curve()))]
-    best, best_len, iters, waited = inner.detach().clone(), start_length, 0, 0
-    for _ in range(max(opts.max_iter // opts.checkpoint_every, 1)):
-        opt.step(closure)
-        iters += opts.checkpoint_every
-        with torch.no_grad():
-            trace.append(float(curve_energy(f, curve())))
-        length = _dense_length(f, curve(), opts)
-        if length < best_len * (1 - opts.tol):
-            best, best_len, waited = inner.detach().clone(), length, 0
-        else:
-            waited += 1
-            if waited >= opts.patience:
+        y, J = value_and_jacobian(f, subdivide(p, s))  # (M, D), (M, D, d)
+    y, J = y.double(), J.double()
+    e = scale * float((y[1:] - y[:-1]).pow(2).sum())
+    trace, lam, grow, iters = [e], None, 2.0, 0
+    eye = torch.eye((T - 2) * d, dtype=torch.float64)
+    while iters < opts.max_iter and T > 2:
+        H, g = _block_system(J, y[1:] - y[:-1], s)
+        if lam is None:
+            lam = 1e-4 * float(H.diagonal().mean().clamp(min=1e-300))
+        step = None
+        while lam < 1e300:
+            trial_step = torch.linalg.solve(H + lam * eye, -g)  # (n,)
+            trial = p.clone()
+            trial[1:-1] += trial_step.view(T - 2, d).to(p.dtype)
+            e_trial = energy(trial)
+            if e_trial < e:
+                gain = float(-(g @ trial_step) - 0.5 * trial_step @ (H @ trial_step))
+                rho = (e - e_trial) / (2 * scale * max(gain, 1e-300))  # actual / predicted
+                lam *= max(1 / 3, 1 - (2 * rho - 1) ** 3)
+                grow, step = 2.0, trial
                 break
-    return torch.cat([z0, best, z1]), iters, trace
+            lam, grow = lam * grow, grow * 2
+        if step is None:  # no damping lowers the energy: a minimum to working precision
+            break
+        iters += 1
+        decrease = (e - e_trial) / e
+        p, e = step, e_trial
+        trace.append(e)
+        if decrease < opts.tol:
+            break
+        with torch.no_grad():
+            y, J = value_and_jacobian(f, subdivide(p, s))
+        y, J = y.double(), J.double()
+    return p, iters, trace
 
 
 class _CurveNet(nn.Module):
@@ -208,7 +284,7 @@ def _nn(f: Map, z0: torch.Tensor, z1: torch.Tensor, n_points: int, opts: Geodesi
         value = float(e.detach())
         if value < best_e:
             best, best_e = net(t).detach().clone(), value
-        if step % (10 * opts.checkpoint_every) == 0:
+        if step % opts.trace_every == 0:
             trace.append(value)
         if step == opts.nn_steps:
             break
@@ -268,7 +344,7 @@ def geodesic(
             start, start_length = path, path_length
     iters, trace = 0, []
     if method in ("graph+discrete", "discrete"):
-        curve, iters, trace = _discrete(f, start, start_length, opts)
+        curve, iters, trace = _discrete(f, start, opts)
     elif method == "nn":
         curve, iters, trace = _nn(f, z0, z1, n_points, opts)
     else:
@@ -278,7 +354,7 @@ def geodesic(
         curve = start
         length, t, mf, spacing = _measure(f, curve, opts)
     with torch.no_grad():
-        energy = float(curve_energy(f, curve))
+        energy = float(curve_energy(f, subdivide(curve, opts.energy_subdivisions)))
     return Geodesic(
         points=curve.detach(),
         length=length,

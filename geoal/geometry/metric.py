@@ -56,6 +56,15 @@ def jacobian(f: Map, z: torch.Tensor, chunk_size: int | None = None) -> torch.Te
     return torch.cat([jac(part) for part in z.split(chunk_size)])
 
 
+def value_and_jacobian(f: Map, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """f(z) (B, D) and its Jacobian (B, D, d): from one forward-mode pass where the map has a
+    ``with_jacobian`` of its own (`geoal.model.Embedding`), else ``f(z)`` and `jacobian`."""
+    both = getattr(f, "with_jacobian", None)
+    if both is not None:
+        return both(z)
+    return f(z), jacobian(f, z)
+
+
 def metric_tensor(
     f: Map, z: torch.Tensor, chunk_size: int | None = None, float64: bool = False
 ) -> torch.Tensor:
