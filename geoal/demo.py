@@ -1,11 +1,13 @@
-"""The demo: train the toy model, calibrate α, compute τ, and draw what the model learned.
+"""The demo: train the toy model, calibrate α, compute τ (`geoal.fit.fit`: the config's
+calibration rule, as a run's round 0), and draw what the model learned.
 
 Writes to one folder (atomically: a temporary sibling is filled, then swapped in):
     reconstructions.png   training data, their reconstructions and the test data
     latent_mf.png         log MF over the latent space with the training latents and a geodesic
     mf_profile.png        MF along that geodesic, with τ
     model.pt              the trained model (`geoal.model.load_model`)
-    summary.json          config, α calibration, τ, errors, timings
+    summary.json          config, α calibration, τ (the config's rule, and the paper's
+                          mean + std beside it), errors, timings
 """
 
 from __future__ import annotations
@@ -21,13 +23,13 @@ import numpy as np
 import torch
 
 from geoal import plots
-from geoal.acquisition import threshold
 from geoal.config import ExperimentConfig
 from geoal.data import Dataset
 from geoal.data.toy import CLUSTERS
 from geoal.errors import ConfigError
+from geoal.fit import fit
 from geoal.geometry import geodesic, log_magnification_factor, log_mf_grid
-from geoal.model import calibrate_alpha, reconstruction_error, save_model, train_iwae, with_alpha
+from geoal.model import reconstruction_error, save_model
 from geoal.store import save_figures
 
 log = logging.getLogger(__name__)
@@ -56,14 +58,11 @@ def run_demo(cfg: ExperimentConfig, dataset: Dataset, out: Path) -> dict:
     x_test = torch.as_tensor(dataset.test)
     log.info("training on %d points (%d + %d steps)...", len(x_train),
              cfg.train.warmup_steps, cfg.train.rbf_steps)
-    result = train_iwae(cfg, x_train)
-    model = result.model
-    z_train = model.encoder_means(x_train)  # (N, 2)
-    calib = calibrate_alpha(model, z_train, cfg.calibration)
-    model = with_alpha(model, calib.alpha)
+    result = fit(cfg, x_train, cfg.seed)  # train, calibrate α, τ by cfg.calibration's rule
+    model, z_train, m = result.model, result.latents, result.metrics  # z_train (N, 2)
+    tau = result.tau
     with torch.no_grad():
         log_mf_train = log_magnification_factor(model.embedding, z_train)  # (N,)
-        tau = threshold(log_mf_train.exp())
         grid = log_mf_grid(model.embedding, z_train)
         recon = model.decoder_mean(z_train)
 
@@ -72,16 +71,17 @@ def run_demo(cfg: ExperimentConfig, dataset: Dataset, out: Path) -> dict:
 
     summary = {
         "config": cfg.model_dump(mode="json"),
-        "train_seconds": round(result.seconds, 2),
-        "attempts": result.attempts,
-        "training_failed": result.failed,
-        "train_recon_mse": result.recon_mse,
+        "train_seconds": round(m["train_seconds"], 2),
+        "attempts": int(m["attempts"]),
+        "training_failed": bool(m["training_failed"]),
+        "train_recon_mse": m["train_recon_mse"],
         "test_recon_mse": reconstruction_error(model, x_test),
-        "final_train_neg_bound": result.history[-1]["neg_bound"] if result.history else None,
-        "alpha": calib.alpha,
-        "alpha_residual": calib.residual,
-        "alpha_crossings": calib.n_crossings,
+        "final_train_neg_bound": m["train_neg_bound"],
+        "alpha": m["alpha"],
+        "alpha_residual": m["alpha_residual"],
         "tau": tau,
+        "tau_rule": cfg.calibration.threshold,
+        "tau_mean_std": m["tau_mean_std"],
         "mf_train_median": float(log_mf_train.exp().median()),
         "geodesic": {
             "z0": z0.tolist(), "z1": z1.tolist(), "method": geo.method, "length": geo.length,
@@ -104,7 +104,7 @@ def run_demo(cfg: ExperimentConfig, dataset: Dataset, out: Path) -> dict:
     summary["seconds"] = round(time.perf_counter() - t0, 2)
     _write_folder(out, figures, model, summary)
     log.info("wrote %s (train %.1f s, α = %.4g, τ = %.4g, test MSE %.4g)",
-             out, result.seconds, calib.alpha, tau, summary["test_recon_mse"])
+             out, m["train_seconds"], m["alpha"], tau, summary["test_recon_mse"])
     return summary
 
 
