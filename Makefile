@@ -10,17 +10,21 @@ STAMP  := $(VENV)/.installed
 # The install: uv (from PyPI, pinned) resolves and installs the same pinned set as pip would,
 # in a fraction of the time (docs/speed.md); pip is the fallback when uv cannot (an index
 # only pip is configured for). uv does not read pip's configuration: PIP_FIND_LINKS (where a
-# local torch wheel lies) is passed on. --compile-bytecode as pip does: without .pyc files every
-# process compiles torch, MLflow and Prefect anew where PYTHONDONTWRITEBYTECODE is set.
+# local torch wheel lies) is passed on. The installed code is compiled to .pyc afterwards, as
+# pip does: without them every process compiles torch, MLflow and Prefect anew where
+# PYTHONDONTWRITEBYTECODE is set. compileall rather than uv's --compile-bytecode, whose worker
+# failed on a fresh clone here ("Bytecode compilation failed, expected …/sympy/…, received ''"),
+# and a file that does not compile (a package's own test data) does not fail the install, as
+# with pip.
 UV_VERSION := 0.13.15
 FIND_LINKS := $(if $(PIP_FIND_LINKS),--find-links $(PIP_FIND_LINKS))
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip uv==$(UV_VERSION)
-	$(VENV)/bin/uv pip install --quiet --compile-bytecode --python $(PY) $(FIND_LINKS) \
-	  -c constraints.txt -e '.[dev]' \
+	$(VENV)/bin/uv pip install --quiet --python $(PY) $(FIND_LINKS) -c constraints.txt -e '.[dev]' \
 	  || $(PY) -m pip install --quiet -c constraints.txt -e '.[dev]'
+	$(PY) -m compileall -q -j 0 $(VENV)/lib >/dev/null || true
 	touch $(STAMP)
 
 venv: $(STAMP)
