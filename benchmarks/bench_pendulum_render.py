@@ -1,4 +1,4 @@
-"""Rendering the pendulum data set (issue 5: 15 000 images in under 2 s on one core).
+"""Rendering the pendulum data set (the goal: 15 000 images in under 2 s on one core).
 
 Run: .venv/bin/python benchmarks/bench_pendulum_render.py
 """

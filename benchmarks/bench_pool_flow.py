@@ -1,4 +1,4 @@
-"""The whole pool flow against a plain hand-written PyTorch training loop (issue 16, goal 1).
+"""The whole pool flow against a plain hand-written PyTorch training loop.
 
 Workload: configs/toy.yaml with seeds [0, 1] and one acquisition round — 12 trainings of
 600 + 600 steps, batch 150, K = 5 (each seed's round-0 model and its five strategies' round-1

@@ -1,5 +1,5 @@
-"""bf16-mixed against float32 training, seed for seed (issue 16: validate the numerics before
-bf16 is the default where the hardware has it).
+"""bf16-mixed against float32 training, seed for seed: the numerics bf16 gives where the
+hardware has it, against float32's.
 
 For each seed: configs/toy.yaml's round-0 training (600 + 600 steps, batch 150, K = 5) in each
 precision, then α calibration and τ as the flows do (`geoal.fit.fit`; the geometry is float64

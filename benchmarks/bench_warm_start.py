@@ -1,5 +1,5 @@
 """Retraining from scratch (the paper's protocol, configs/toy.yaml) against the warm start (the
-paper's future work, configs/toy-warm.yaml), paired by strategy and seed (issue 16, goal 7).
+paper's future work, configs/toy-warm.yaml), paired by strategy and seed.
 
 Reads two finished runs' folders (their rounds.csv and run wall times) and prints, per
 strategy: final error and AUC of each protocol, the paired ratio warm / scratch (geometric mean
@@ -23,7 +23,7 @@ from geoal import report
 
 def ratio_p(lanes: pd.DataFrame, a: str, b: str, column: str) -> tuple[float, float]:
     """Geometric-mean ratio a / b over the seeds both ran, and the paired t-test's p of the log
-    ratio against 0 (the README's test)."""
+    ratio against 0 (docs/reports/toy.md's test)."""
     wide = lanes.pivot(index="seed", columns="strategy", values=column)[[a, b]].dropna()
     logr = np.log(wide[a] / wide[b])
     return float(np.exp(logr.mean())), float(stats.ttest_1samp(logr, 0.0).pvalue)

@@ -8,7 +8,7 @@ Each RUN_ID is a parent run of `geoal run configs/panda*.yaml --set seed=N` (the
 training's and the demonstrator's) in the MLflow store of ``MLFLOW_TRACKING_URI`` (default: the
 project's), with its folder under ``GEOAL_OUTPUTS``.
 
-The pattern (issue 15, the paper's Figs. franka_*): *before* — max MF / τ > 1 and the executed
+The pattern (the paper's Figs. franka_*): *before* — max MF / τ > 1 and the executed
 geodesic touches the wall; *after* — max MF / τ ≤ 1 (the loop stopped by itself), no contact,
 a lower jerk and a smaller distance to the demonstrations than before.
 """

@@ -7,7 +7,7 @@ whether each run shows the paper's pattern.
 Each RUN_ID is a parent run of `geoal run configs/pendulum*.yaml` in the MLflow store of
 ``MLFLOW_TRACKING_URI`` (default: the project's), with its folder under ``GEOAL_OUTPUTS``.
 
-The pattern (issue 14, the paper's Figs. pendulum_*): *before* — only the gap-crossing pairs
+The pattern (the paper's Figs. pendulum_*): *before* — only the gap-crossing pairs
 A2A3 and A4A1 exceed τ, and the pairs inside a range (A1A2, A3A4) are below τ with angle jumps
 ≤ 10° per frame; *after* — all four pairs ≤ τ and ≤ 10°, and the loop stopped by itself.
 """

@@ -1,6 +1,6 @@
 """Per round of pendulum stream runs: the MF over the round's training latents (median, 99.9th
 percentile and their ratio) and each pair's max MF against that percentile — how the threshold
-moves between retrainings (README, "Report: the pendulum", "Why the after-part is fragile").
+moves between retrainings (docs/reports/pendulum.md, "Why the after-part is fragile").
 
     .venv/bin/python benchmarks/pendulum_tau.py RUN_FOLDER [RUN_FOLDER ...]
 

@@ -12,13 +12,13 @@ data:
   kind: panda
   demos_per_target: 5
   rate_hz: 1000.0
-  # the scene (README "The Panda in MuJoCo": why it poses the paper's problem): every reaching
+  # the scene (docs/experiments.md, "Why this scene poses the paper's problem"): every reaching
   # demonstration starts low (0.25 m) and outside its target, below the 0.42 m wall, so every
   # short way between the two clusters runs through it
   targets: {a: [0.50, 0.35, 0.12], b: [0.50, -0.35, 0.12]}
   obstacles: [{name: wall, centre: [0.47, 0.0, 0.21], half: [0.25, 0.02, 0.21]}]
   start_height: 0.25
-  start_outward: -0.14  # start 0.21 m from the middle, inside the targets (+0.10, outside: README)
+  start_outward: -0.14  # start 0.21 m from the middle, inside the targets (+0.10, outside: docs/reports/panda.md)
   clearance: 0.12       # the transition passes this high over the wall
   execute_seconds: 2.0  # decoded motions: minimum jerk, at least 2 s,
   velocity_fraction: 0.5  # at most half of Franka's joint velocity limits
@@ -42,7 +42,7 @@ train:
   warmup_steps: 3000
   rbf_steps: 1000
 calibration:
-  # the pendulum's τ rule (issue 14): the 99.9th percentile of MF over the training latents. With
+  # the pendulum's τ rule: the 99.9th percentile of MF over the training latents. With
   # the paper's mean + std the after-geodesic of seed 0 (quick) stayed at 2.0 × τ while already
   # collision-free and on the demonstrations, and the loop went on to a retraining whose
   # geodesic cut back through the wall (8.8 × τ)

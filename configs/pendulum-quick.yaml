@@ -1,7 +1,7 @@
 # The pendulum experiment (paper Section pendulum_experiment) in under 8 minutes on 2 CPU cores:
 # lr 5e-4 and batch 64 instead of the paper's 1e-4 and 32, 1 500 + 500 training steps, at most
 # 3 retrainings. The choices beyond the paper, each a config field with its measured effect
-# (README, "Report: the pendulum"; 5 seeds of this config):
+# (docs/reports/pendulum.md; 5 seeds of this config):
 #   train.init pca, train.warmup_std 0.8 — the encoder starts on the images' principal plane,
 #       which is already the paper's ring of two arcs, and a larger fixed warm-up σ keeps the
 #       arcs short; a random start curled each arc (σ 0.4: A1→A2 cut across a curl, 40° jump)

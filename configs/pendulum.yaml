@@ -8,7 +8,7 @@
 # wiggle, A1→A2 cuts a bend); 7 500 — 1.53, 4.0, 1.49, 4.0; 5 000 — 1.38, 1.51, 0.89, 2.55. None
 # shows the paper's "only the gap pairs above τ"; 5 000 comes nearest and is kept.
 # The choices beyond the paper are those of configs/pendulum-quick.yaml (see its notes and the
-# README, "Report: the pendulum"): a PCA start and a fixed warm-up σ of 0.8, the RBF phase on
+# docs/reports/pendulum.md): a PCA start and a fixed warm-up σ of 0.8, the RBF phase on
 # the variance only, kernels as narrow as the arcs, τ the 99.9th percentile of MF over the
 # training latents, five 600-frame demonstrations per request, frames at constant speed.
 name: pendulum

@@ -1,4 +1,4 @@
-# configs/toy.yaml with 20 seeds instead of 5 (issue 16): enough paired lanes for the paired
+# configs/toy.yaml with 20 seeds instead of 5: enough paired lanes for the paired
 # test of MF's AUC advantage over random and max-entropy. 20 × (1 + 5 × 7) = 720 trainings from
 # scratch, about 4 × configs/toy.yaml's time.
 name: toy-20

@@ -1,7 +1,7 @@
 # configs/toy.yaml with the paper's future work (its conclusion): each round r ≥ 1 starts from
 # round r-1's model and trains only the RBF phase (600 steps, everything trained jointly, the
 # centres re-fitted on the new data) instead of retraining from scratch. Not the paper's
-# protocol; measured against configs/toy.yaml in the README ("Warm start"). Rounds 0 are the
+# protocol; measured against configs/toy.yaml in docs/reports/toy.md ("Warm start"). Rounds 0 are the
 # same models as configs/toy.yaml's (same seeds).
 name: toy-warm
 seed: 0

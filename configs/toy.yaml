@@ -1,6 +1,6 @@
 # The illustrative experiment (paper Section toy_experiment, appendix table "toy"): pool-based
 # active learning, all five strategies, five seeds, k = 10 points per round, 7 rounds.
-# `geoal run configs/toy.yaml` — about an hour on 2 CPU cores (README, "Report").
+# `geoal run configs/toy.yaml` — about an hour on 2 CPU cores (docs/reports/toy.md).
 name: toy
 seed: 0
 torch_threads: 2

@@ -82,7 +82,7 @@ def ask(request: Request, timeout_hours: float) -> str:
     with get_client(sync_client=True) as client:
         proposed = propose_state_sync(client=client, state=state, flow_run_id=flow_run_id)
         if not proposed.is_paused():
-            raise RuntimeError(f"Prefect refused to pause the flow run ({proposed.type})")
+            raise RuntimeError(f"Prefect did not pause the flow run ({proposed.type})")
         form.save(keyset)
         log.info("waiting for a demonstration of %s (%s): answer in the Prefect UI (flow run "
                  "%s, Resume) or with: geoal demonstrate RUN_ID --pair %s --file FILE.npz",

@@ -308,18 +308,13 @@ def _demonstrate(args: argparse.Namespace) -> int:
 
 
 def _decide(args: argparse.Namespace) -> int:
-    """One stream decision on a finished (or running) stream run's model: the geodesic between
-    two anchors (``--pair``) or two observations (``--file``), max MF / τ, and the time taken."""
-    import time
-
-    import numpy as np
-    import torch
-
+    """One stream decision on a finished (or running) stream run's model (`geoal.stream.
+    decide_in_run`): between two anchors (``--pair``) or two observations (``--file``)."""
     from geoal import runs
     from geoal.config import ExperimentConfig
     from geoal.data import read_arrays
     from geoal.store import RunStore
-    from geoal.stream import decide, pairs, round_fit, round_graph
+    from geoal.stream import decide_in_run
     from geoal.tracking import run_config
 
     if (args.pair is None) == (args.file is None):
@@ -333,50 +328,24 @@ def _decide(args: argparse.Namespace) -> int:
         raise ConfigError(f"decide: no stream run {args.run_id} in {uri} with its folder under "
                           f"{settings.OUTPUTS_DIR}; give the parent run id `geoal run` printed")
     cfg = ExperimentConfig.model_validate(config)
-    exp = experiment(cfg)
-    if exp.loop != "stream":
+    if experiment(cfg).loop != "stream":
         raise ConfigError(f"decide: run {args.run_id} is a pool run; decisions are made in "
                           "stream runs (pendulum, panda, demos)")
-    store = RunStore(folder)
-    data = store.arrays("data")
-    if data is None:  # a run made before its data were written to data.npz
-        data = {"initial": exp.initial_data(), "anchors": exp.oracle.anchor_observations()}
-    rounds = store.fitted_rounds()
-    r = rounds[-1] if args.round is None and rounds else args.round
-    if r is None or r not in rounds:
-        raise ConfigError(f"decide: run {args.run_id} has no trained round {r} (it has: "
-                          f"{', '.join(map(str, rounds)) or 'none'}); pass --round")
-    fit_ = round_fit(data["initial"], store, r)
-    encode = fit_.model.encoder_means
-    anchors = encode(torch.as_tensor(data["anchors"], dtype=torch.float32))  # (A, d)
-    if args.pair is not None:
-        named = {p.name: p for p in pairs(len(anchors), cfg.stream.cyclic)}
-        if args.pair not in named:
-            raise ConfigError(f"decide: --pair {args.pair}: the run's pairs are {', '.join(named)}")
-        name, z0, z1 = args.pair, anchors[named[args.pair].i], anchors[named[args.pair].j]
-    else:
+    observations = None
+    if args.file is not None:
         how = "save it with np.savez(path, observations=np.stack([start, end]))"
         arrays = read_arrays(Path(args.file), f"no such file; {how}", how)
         if "observations" not in arrays:
             raise ConfigError(f"decide: {args.file} has no array 'observations'; {how}")
-        obs = arrays["observations"]
-        if obs.ndim != 2 or len(obs) != 2 or obs.shape[1] != data["initial"].shape[1]:
-            raise ConfigError(f"decide: {args.file}: 'observations' must be (2, "
-                              f"{data['initial'].shape[1]}): a start and an end; got {obs.shape}")
-        z = encode(torch.as_tensor(np.asarray(obs, dtype=np.float32)))
-        name, z0, z1 = Path(args.file).name, z[0], z[1]
-        anchors = torch.cat([anchors, z])
-    t0 = time.perf_counter()
-    graph = round_graph(fit_, anchors, cfg.stream)
-    t1 = time.perf_counter()
-    g = decide(fit_, z0, z1, cfg.stream, graph)
-    t2 = time.perf_counter()
-    ratio = g.max_mf / fit_.tau
+        observations = arrays["observations"]
+    d = decide_in_run(RunStore(folder), cfg.stream, args.round, args.pair, observations,
+                      label=Path(args.file).name if args.file else "observations")
+    ratio = d.max_mf_over_tau
     verdict = "exceeds τ: ask for a demonstration" if ratio > 1 else "below τ: no demonstration"
-    print(f"{name} on round {r}: {verdict} (max MF / τ = {ratio:.3g}, τ = {fit_.tau:.4g}); "
-          f"geodesic length {g.length:.4g}")
-    print(f"decision {1e3 * (t2 - t1):.0f} ms; the round's latent graph (built once per model, "
-          f"shared by its decisions) {1e3 * (t1 - t0):.0f} ms")
+    print(f"{d.name} on round {d.round}: {verdict} (max MF / τ = {ratio:.3g}, τ = {d.tau:.4g}); "
+          f"geodesic length {d.geodesic.length:.4g}")
+    print(f"decision {1e3 * d.seconds:.0f} ms; the round's latent graph (built once per model, "
+          f"shared by its decisions) {1e3 * d.graph_seconds:.0f} ms")
     return 0
 
 
@@ -488,8 +457,9 @@ class _Terminated(KeyboardInterrupt):
 
 def _on_signal(signum, frame) -> None:
     """SIGTERM and Ctrl-C: request the stop here, in the handler, not only when the
-    KeyboardInterrupt reaches `geoal.stop.on_interrupt` — a fault-injection test once saw a
-    Ctrl-C that never surfaced in the flow, and the run trained on to exit 0."""
+    KeyboardInterrupt reaches `geoal.stop.on_interrupt`: a KeyboardInterrupt raised while
+    Prefect or a library swallows exceptions may never surface in the flow, which would then
+    train on and exit 0."""
     global _signal
     _signal = signum
     stop.request()

@@ -191,7 +191,7 @@ class TrainConfig(Strict):
     with the highest IWAE bound over the training data is kept (`geoal.model.training.
     training_bound`; a passing training before a failed one). Not in the paper: model
     selection by the training objective. On the pendulum, 2 restarts changed one seed's outcome
-    of two and fixed neither (measured, README "Report: the pendulum")."""
+    of two and fixed neither (measured, docs/reports/pendulum.md)."""
     max_retries: Annotated[int, Field(ge=0)] = 2
     """Retrainings from a derived seed when a training fails (see failure_mse_ratio)."""
     failure_mse_ratio: PositiveFloat = 0.5
@@ -199,9 +199,8 @@ class TrainConfig(Strict):
     precision: Literal["auto", "32-true", "bf16-mixed"] = "auto"
     """Lightning precision of the training steps. ``bf16-mixed``: the hidden layers' matmuls in
     bfloat16, the heads, RBF precision and log-densities in float32 (`geoal.model.networks.
-    full_precision`); ≈ 1.5× faster per step on a CPU with AMX (measured in
-    benchmarks/bench_pool_flow.py, with the comparison's conclusions checked against float32
-    in the README). ``auto``: bf16-mixed where the hardware multiplies bf16 natively, else
+    full_precision`); faster only on a CPU that multiplies bf16 natively (docs/speed.md).
+    ``auto``: bf16-mixed where `geoal.machine` measures it ≥ 1.2× faster than float32, else
     ``32-true``. The geometry (metric, MF, geodesics, α, τ) is always float32 / float64."""
     progress_bar: bool | None = None
     """Show Lightning's progress bar while training (None: when stderr is a terminal and
@@ -339,8 +338,8 @@ class StreamConfig(Strict):
     the metric G — the geodesic traversed at constant speed, as a geodesic is; frames of a
     movement through data then change equally (a decoder that cross-fades across a gap still
     jumps). ``latent``: equal Euclidean arc length in latent coordinates, which have no
-    geometric meaning (a densely packed stretch of data is crossed in one frame); the earlier
-    default, kept to compare (measured, README "Report: the pendulum")."""
+    geometric meaning (a densely packed stretch of data is crossed in one frame); for
+    comparison with ``riemannian`` (docs/reports/pendulum.md)."""
 
 
 # ----------------------------------------------------------------------------- execution
@@ -362,7 +361,7 @@ class RunnerConfig(Strict):
     address: str | None = None
     """Scheduler address of an existing Dask cluster (``tcp://host:8786``) instead of a
     LocalCluster; its workers need the same geoal installed, the Prefect API, the MLflow store
-    and the output folder (see the README, multi-host runs)."""
+    and the output folder (see docs/running.md, "Several hosts")."""
 
 
 # ----------------------------------------------------------------------------- experiment

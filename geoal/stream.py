@@ -36,7 +36,7 @@ import torch
 
 from geoal import stop
 from geoal.config import ExperimentConfig, StreamConfig
-from geoal.errors import CheckpointError
+from geoal.errors import CheckpointError, ConfigError
 from geoal.fit import Fit, fit
 from geoal.geometry import (
     Geodesic,
@@ -164,7 +164,7 @@ def decide(fit_: Fit, z0: torch.Tensor, z1: torch.Tensor, cfg: StreamConfig,
 def frame_points(g: Geodesic, f, cfg: StreamConfig) -> tuple[torch.Tensor, np.ndarray]:
     """Where a trajectory's ``cfg.frames`` frames are decoded (``cfg.frame_spacing``): (F, d)
     latents and (F,) their fractions of the geodesic's latent arc length."""
-    if cfg.frame_spacing == "latent":  # the earlier rule, kept to compare (StreamConfig)
+    if cfg.frame_spacing == "latent":  # equal latent length, for comparison (StreamConfig)
         return resample(g.points, cfg.frames), np.linspace(0.0, 1.0, cfg.frames)
     # constant speed under G: the geodesic as the paper follows it (StreamConfig.frame_spacing)
     dense = resample(g.points, _options(cfg).mf_points)  # (M, d): chords short against MF changes
@@ -278,6 +278,75 @@ def round_fit(x0: np.ndarray, store: RunStore, r: int) -> Fit:
                               "and metrics.json)")
     shown = [d.demo.observations for d in recorded(store.arrays("demos")) if d.round < r]
     return store.load_fit(r, torch.as_tensor(np.concatenate([x0, *shown]), dtype=torch.float32))
+
+
+@dataclass(frozen=True)
+class RunDecision:
+    """One decision made on a stream run's saved round (`decide_in_run`)."""
+
+    name: str
+    """The pair (``A2A3``) or the label of the two observations decided between."""
+    round: int
+    """The round whose model decided."""
+    geodesic: Geodesic
+    """The curve and the MF along it."""
+    tau: float
+    """That round's threshold."""
+    graph_seconds: float
+    """Wall time of the round's latent graph (built once per model)."""
+    seconds: float
+    """Wall time of the decision itself (`decide`)."""
+
+    @property
+    def max_mf_over_tau(self) -> float:
+        """Largest MF along the curve divided by τ: > 1 asks for a demonstration."""
+        return self.geodesic.max_mf / self.tau
+
+
+def decide_in_run(store: RunStore, cfg: StreamConfig, r: int | None = None,
+                  pair: str | None = None, observations: np.ndarray | None = None,
+                  label: str = "observations") -> RunDecision:
+    """The stream decision that round r (None: the last trained) of a saved run makes between
+    two of its anchors (``pair``, e.g. ``A2A3``) or between two observations (2, D): the
+    round's model, its τ and its latent graph, as the loop built them (`trajectories`).
+
+    Raises:
+        ConfigError: no such pair or round, the run has no data.npz, or ``observations`` is
+            not (2, D).
+    """
+    import time
+
+    data = store.arrays("data")
+    if data is None:
+        raise ConfigError(f"{store.folder}: the run has no data.npz (its initial data and "
+                          "anchors); decide on a run made by this version of geoal")
+    rounds = store.fitted_rounds()
+    r = rounds[-1] if r is None and rounds else r
+    if r is None or r not in rounds:
+        raise ConfigError(f"decide: the run in {store.folder} has no trained round {r} (it has: "
+                          f"{', '.join(map(str, rounds)) or 'none'}); pass --round")
+    fit_ = round_fit(data["initial"], store, r)
+    encode = fit_.model.encoder_means
+    anchors = encode(torch.as_tensor(data["anchors"], dtype=torch.float32))  # (A, d)
+    if pair is not None:
+        named = {p.name: p for p in pairs(len(anchors), cfg.cyclic)}
+        if pair not in named:
+            raise ConfigError(f"decide: --pair {pair}: the run's pairs are {', '.join(named)}")
+        name, z0, z1 = pair, anchors[named[pair].i], anchors[named[pair].j]
+    else:
+        D = data["initial"].shape[1]
+        if observations is None or observations.ndim != 2 or observations.shape != (2, D):
+            got = None if observations is None else observations.shape
+            raise ConfigError(f"decide: {label}: 'observations' must be (2, {D}): a start and an "
+                              f"end; got {got}")
+        z = encode(torch.as_tensor(np.asarray(observations, dtype=np.float32)))  # (2, d)
+        name, z0, z1 = label, z[0], z[1]
+        anchors = torch.cat([anchors, z])  # the graph's box covers them too
+    t0 = time.perf_counter()
+    graph = round_graph(fit_, anchors, cfg)
+    t1 = time.perf_counter()
+    g = decide(fit_, z0, z1, cfg, graph)
+    return RunDecision(name, r, g, fit_.tau, t1 - t0, time.perf_counter() - t1)
 
 
 def _recorded(stored: dict[str, np.ndarray], r: int, pair: int, index: int) -> Recorded:

@@ -233,8 +233,6 @@ class Tracker:
                 found = self.client.get_experiment_by_name(name)
                 if found is None:
                     raise
-        if found.tags.get(EXPERIMENT_KIND[0]) != EXPERIMENT_KIND[1]:  # made by an older geoal
-            self.client.set_experiment_tag(found.experiment_id, *EXPERIMENT_KIND)
         return found.experiment_id
 
     # ------------------------------------------------------------------ runs
@@ -296,14 +294,6 @@ class Tracker:
         now = int(time.time() * 1000)
         batch = [Metric(k, float(v), now, step) for k, v in metrics.items() if _finite(v)]
         self.client.log_batch(run_id, metrics=batch)
-
-    @_retry
-    def log_frame(self, run_id: str, frame: pd.DataFrame, name: str) -> None:
-        """A table as a CSV artifact."""
-        with tempfile.TemporaryDirectory() as tmp:
-            path = Path(tmp) / name
-            frame.to_csv(path, index=False)
-            self.client.log_artifact(run_id, str(path))
 
     @_retry
     def log_file(self, run_id: str, path: str | Path, folder: str | None = None) -> None:

@@ -268,7 +268,7 @@ def test_flow_queries_the_transition_retrains_and_logs_every_round(panda_run):
 
 @pytest.mark.slow
 def test_panda_quick_is_the_papers_before_and_after(tmp_path):
-    """configs/panda-quick.yaml, seed 0, the whole loop (≈ 2 min; README "Report: the Panda"):
+    """configs/panda-quick.yaml, seed 0, the whole loop (≈ 2 min; docs/reports/panda.md):
     round 0's executed geodesic exceeds τ and presses into the wall; the last round's is
     within τ (the loop stopped by itself), touches nothing, jerks less and runs closer to the
     demonstrations; the naive interpolation collides in every round."""

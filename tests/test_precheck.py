@@ -1,4 +1,4 @@
-"""Inputs a pre-check can judge are judged before any run exists (issue 18's unseen cases): a
+"""Inputs a pre-check can judge are judged before any run exists: a
 config that is not UTF-8 text, and data too small to place the model's RBF centres."""
 
 from __future__ import annotations
@@ -21,8 +21,8 @@ def test_a_config_that_is_not_utf8_text(store, capsys):  # noqa: F811
 
 
 def test_data_too_small_for_the_rbf_centres(store, capsys):  # noqa: F811
-    """50 training rows and toy-quick's 64 centres used to fail inside the flow (K-means), with a
-    Prefect traceback and the MLflow runs left RUNNING; 70 rows pass the check."""
+    """50 training rows cannot place toy-quick's 64 centres (K-means would fail inside the flow,
+    with a Prefect traceback and the MLflow runs left RUNNING): refused; 70 rows pass the check."""
     root, tracker = store
     data = _npz(root)
     before = _snapshot(root, tracker)

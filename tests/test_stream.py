@@ -248,7 +248,7 @@ def test_pendulum_quick_round_zero_asks_where_the_model_is_wrong(pendulum_quick_
 def test_pendulum_quick_round_zero_is_the_papers_before(pendulum_quick_round_zero, request):
     """The paper's Figs. pendulum_*_before_active on configs/pendulum-quick.yaml seed 0: only
     the gap-crossing pairs exceed τ, and the pairs inside a range (A1→A2, A3→A4) decode as
-    smooth movements (README "Report: the pendulum").
+    smooth movements (docs/reports/pendulum.md).
 
     Measured to hold where the model trains in bf16-mixed (a CPU with AMX) and not where it
     trains in float32 (an AVX2 EPYC): there seed 0's A1→A2 geodesic cuts across curled arcs

@@ -121,7 +121,7 @@ _TEMPLATES = render(np.arange(0.0, 360.0, _TEMPLATE_STEP))  # (1440, 256)
 
 def recover_angle(images: np.ndarray) -> np.ndarray:
     """The angle whose clean rendering is nearest (L2) to each image, on a 0.25° grid:
-    (N, 256) → (N,) degrees in [0, 360). Used to read angles off decoded images."""
+    (N, 256) → (N,) degrees in [0, 360). Reads angles off decoded images."""
     x = np.asarray(images, dtype=np.float32).reshape(-1, SIZE * SIZE)
     d2 = (x**2).sum(1)[:, None] - 2 * x @ _TEMPLATES.T + (_TEMPLATES**2).sum(1)[None]  # (N, 1440)
     return d2.argmin(1) * _TEMPLATE_STEP
