@@ -1,5 +1,5 @@
 """The precision probe on this machine: one training step of each shipped config's model, in
-float32 and in bf16-mixed (`geoal.machine.measure`, the measurement `precision: auto` makes on
+float32 and in bf16-mixed (`geoal.model.probe.measure`, the measurement `precision: auto` makes on
 a CPU with bf16 hardware), and the verdict `geoal.machine.choose` draws from it.
 
 Run: .venv/bin/python benchmarks/bench_probe.py   (one process; the threads torch picks)
@@ -13,7 +13,8 @@ import torch
 
 from geoal import settings
 from geoal.config import load_config
-from geoal.machine import choose, cpu_model, measure, native_bf16_flags
+from geoal.machine import choose, cpu_model, native_bf16_flags
+from geoal.model.probe import measure
 
 CONFIGS = ("toy-quick", "pendulum-quick", "panda-quick")
 

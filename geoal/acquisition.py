@@ -14,7 +14,6 @@ The model is duck-typed (anything with ``encoder_means``, ``embedding``, ``decod
 
 from __future__ import annotations
 
-import importlib
 import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping
@@ -26,6 +25,7 @@ from pydantic import Field, ValidationError
 from geoal.config import Strict, one_line
 from geoal.errors import ConfigError
 from geoal.geometry import log_magnification_factor
+from geoal.registry import import_object
 
 
 def threshold(mf: torch.Tensor, log_space: bool = False) -> float:
@@ -225,14 +225,7 @@ def get_strategy(spec: str | Mapping[str, object]) -> Strategy:
     params = dict(spec) if isinstance(spec, Mapping) else {"name": spec}
     name = str(params.pop("name"))
     if ":" in name:
-        module, _, attr = name.partition(":")
-        try:
-            obj = getattr(importlib.import_module(module), attr)
-        except (ImportError, AttributeError) as err:
-            raise ConfigError(
-                f"acquisition.strategies: cannot import {name!r} ({err.__class__.__name__}: {err}); "
-                "give 'module:ClassName' of a Strategy subclass importable from here"
-            ) from None
+        obj = import_object(name, "acquisition.strategies", "a Strategy subclass")
         if isinstance(obj, Strategy):
             if params:
                 raise ConfigError(f"acquisition.strategies: {name!r} is a Strategy instance, which "

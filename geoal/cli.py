@@ -65,8 +65,14 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
-FLOWS = {"pool": "flows.pool:pool_active_learning", "stream": "flows.stream:stream_active_learning"}
-"""The flow of each loop (`geoal.experiments.Experiment.loop`)."""
+FLOWS = {"pool": ("pool", "pool_active_learning"), "stream": ("stream", "stream_active_learning")}
+"""The flow of each loop (`geoal.experiments.Experiment.loop`): (module of `flows`, name)."""
+
+
+def _flows(module: str):
+    """``flows.<module>``: the one way the CLI reaches the Prefect wiring (`flows/`, the layer
+    above the library, which the library never imports), imported when a command needs it."""
+    return importlib.import_module(f"flows.{module}")
 
 
 def _runner_overrides(args: argparse.Namespace) -> list[str]:
@@ -100,8 +106,9 @@ def _check(cfg, fresh: bool, other_version: str = "refuse") -> None:
 
 
 def _flow(cfg):
-    module, _, name = FLOWS[experiment(cfg).loop].partition(":")
-    return getattr(importlib.import_module(module), name)
+    """The Prefect flow that runs ``cfg``'s experiment."""
+    module, name = FLOWS[experiment(cfg).loop]
+    return getattr(_flows(module), name)
 
 
 def _prefect_call(flow_fn, *args, **kwargs):
@@ -284,7 +291,7 @@ def _demonstrate(args: argparse.Namespace) -> int:
     flow_run_id, api = _flow_run_of(args.run_id)
     prefect_api.check_server(api)
     os.environ["PREFECT_API_URL"] = api  # before prefect reads its settings
-    from flows import human
+    human = _flows("human")
 
     asked = human.waiting_for(flow_run_id)
     if asked is None:

@@ -38,6 +38,7 @@ from pydantic import (
 )
 
 from geoal.errors import ConfigError
+from geoal.registry import get_experiment
 
 PositiveInt = Annotated[int, Field(gt=0)]
 PositiveFloat = Annotated[float, Field(gt=0)]
@@ -73,7 +74,7 @@ class Strict(BaseModel):
 
 class DataSection(Strict):
     """Base of an experiment's ``data`` section: ``kind`` names the experiment
-    (`geoal.experiments.get_experiment`); each experiment's subclass adds its fields."""
+    (`geoal.registry.get_experiment`); each experiment's subclass adds its fields."""
 
     kind: str
     """The experiment: toy, npz, pendulum, panda, or a registered plugin's name."""
@@ -85,8 +86,6 @@ def _data_section(value: object) -> DataSection:
         return value
     if not isinstance(value, Mapping):
         raise ValueError("must be a mapping with a 'kind' (e.g. kind: toy)")
-    from geoal.experiments import get_experiment  # the registry imports this module
-
     cls = get_experiment(str(value.get("kind", "toy")))  # also ``module:ClassName``
     return cls.Data.model_validate({**value, "kind": cls.kind})
 
@@ -408,8 +407,6 @@ class ExperimentConfig(Strict):
         """``model.x_dim`` None → the experiment's observation dimension (its data's D)."""
         if self.model.x_dim is not None:
             return self
-        from geoal.experiments import get_experiment  # the registry imports this module
-
         dim = get_experiment(self.data.kind).observation_dim(self.data)
         if dim is not None:  # None: unreadable data, which the experiment's check names
             # in place (frozen model): pydantic ignores a new instance returned from __init__
@@ -530,8 +527,6 @@ def _with_path(data: object, path: object) -> dict:
     """``--set data.path=FILE``: the config's experiment keeps its section if it reads a file
     (``kind: demos``, a plugin's); otherwise the section becomes a user's pool .npz (``kind: npz``)."""
     if isinstance(data, Mapping) and "kind" in data:
-        from geoal.experiments import get_experiment  # the registry imports this module
-
         try:
             if "path" in get_experiment(str(data["kind"])).Data.model_fields:
                 return {**data, "path": path}

@@ -10,6 +10,7 @@ import torch
 
 from geoal.acquisition import quantile_threshold, threshold
 from geoal.config import ExperimentConfig
+from geoal.errors import ConfigError
 from geoal.geometry import log_magnification_factor
 from geoal.model import IWAE, calibrate_alpha, train_iwae, with_alpha
 
@@ -76,3 +77,12 @@ def tau_of(model: IWAE, z: torch.Tensor, cfg: ExperimentConfig, n_initial: int |
         return (paper if ref is mf else threshold(ref)), paper
     # deviation (named in CalibrationConfig.threshold): the quantile the path's maximum reaches
     return quantile_threshold(ref, c.threshold_quantile), paper
+
+
+def check_centres(cfg: ExperimentConfig, n_train: int) -> None:
+    """K-means places ``model.n_centres`` RBF centres on the training latents: it needs at least
+    as many points. Raises `ConfigError` before anything runs."""
+    if n_train < cfg.model.n_centres:
+        raise ConfigError(f"model.n_centres: {cfg.model.n_centres} RBF centres need at least as "
+                          f"many training points, the data have {n_train}; lower model.n_centres "
+                          f"(e.g. --set model.n_centres={max(1, n_train // 4)}) or add data")

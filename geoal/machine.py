@@ -28,13 +28,13 @@ import os
 import platform
 import subprocess
 import sys
-import time
 from dataclasses import asdict, dataclass
 from importlib import metadata
 from pathlib import Path
 
 import torch
 
+from geoal.atomic import write_text
 from geoal.config import ExperimentConfig, ModelConfig
 from geoal.errors import ConfigError
 
@@ -112,54 +112,14 @@ def choose(timings: Timings) -> str:
     return "bf16-mixed" if timings.speed_up >= BF16_SPEED_UP else "32-true"
 
 
-CLEARLY_SLOWER = 2.0
-"""The bf16 timing stops once its best step is this many times float32's: the verdict is then
-float32 however the remaining steps would go (emulated bf16 is 3–15× slower, measured)."""
-
-
-def measure(model_cfg: ModelConfig, batch: int, k: int, steps: int = 5, warmup: int = 1
-            ) -> Timings:
-    """Time training steps — forward and backward of the negative IWAE bound (paper eq. K) — of
-    an IWAE of ``model_cfg`` on a (batch, D) batch with K = ``k`` importance samples, RBF
-    variance on (the paper's phase), in float32 and under bf16 autocast.
-    Best of ``steps`` after ``warmup`` untimed ones; bf16 stops early when it is
-    `CLEARLY_SLOWER`. Runs torch kernels: call it in a process of its own (`probe`)."""
-    from geoal.model.iwae import IWAE
-
-    g = torch.Generator().manual_seed(0)
-    model = IWAE(model_cfg)
-    # K-means places the RBF centres on at least as many points as there are centres
-    x = torch.randn(max(batch, 4 * model_cfg.n_centres), model_cfg.x_dim, generator=g)
-    with torch.no_grad():
-        model.switch_to_rbf(x, seed=0)
-    x = x[:batch]  # (batch, D)
-
-    def best(autocast: bool, give_up: float = float("inf")) -> float:
-        times = [float("inf")]
-        for i in range(warmup + steps):
-            t0 = time.perf_counter()
-            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=autocast):
-                loss = -model.bound(x, k, g).mean()
-            loss.backward()
-            model.zero_grad(set_to_none=True)
-            if i >= warmup:
-                times.append(time.perf_counter() - t0)
-                if min(times) >= give_up:
-                    break
-        return 1e3 * min(times)
-
-    fp32 = best(False)
-    return Timings(fp32_ms=fp32, bf16_ms=best(True, give_up=CLEARLY_SLOWER * fp32 / 1e3))
-
-
 def probe(model_cfg: ModelConfig, batch: int, k: int) -> Timings:
-    """`measure` in a child process (no torch kernel in this one).
+    """`geoal.model.probe.measure` in a child process (no torch kernel in this one).
 
     Raises:
         RuntimeError: the child failed (its stderr's last line).
     """
     args = json.dumps({"model": model_cfg.model_dump(mode="json"), "batch": batch, "k": k})
-    done = subprocess.run([sys.executable, "-m", "geoal.machine", args], capture_output=True,
+    done = subprocess.run([sys.executable, "-m", "geoal.model.probe", args], capture_output=True,
                           text=True, timeout=300)
     if done.returncode != 0:
         last = (done.stderr.strip().splitlines() or ["no output"])[-1]
@@ -179,10 +139,8 @@ def _read_cache() -> dict:
 
 
 def _write_cache(entries: dict) -> None:
-    """Atomically (`geoal.store.write_text`); a cache that can't be written is measured again
+    """Atomically (`geoal.atomic.write_text`); a cache that can't be written is measured again
     next time, with a warning."""
-    from geoal.store import write_text  # geoal.store imports the model, which imports this
-
     folder = cache_dir()
     try:
         folder.mkdir(parents=True, exist_ok=True)
@@ -283,8 +241,3 @@ def runtime_tags(cfg: ExperimentConfig) -> dict[str, str]:
         tags["runtime.gpu"] = torch.cuda.get_device_name()
     tags["runtime.torch_threads"] = str(cfg.torch_threads or torch.get_num_threads())
     return tags
-
-
-if __name__ == "__main__":  # the probe's child process: `probe`
-    spec = json.loads(sys.argv[1])
-    print(json.dumps(asdict(measure(ModelConfig(**spec["model"]), spec["batch"], spec["k"]))))

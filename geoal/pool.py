@@ -40,8 +40,7 @@ from geoal.acquisition import Strategy, get_strategy
 from geoal.config import ExperimentConfig
 from geoal.data import Dataset
 from geoal.errors import CheckpointError, ConfigError
-from geoal.experiments.base import check_centres
-from geoal.fit import Fit, fit
+from geoal.fit import Fit, check_centres, fit
 from geoal.model import IWAE
 from geoal.seeding import derive_seed
 from geoal.store import RunStore

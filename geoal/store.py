@@ -1,4 +1,4 @@
-"""The files of a run, and the one way they are written: atomically (a temporary sibling, then
+"""The files of a run, each written atomically (`geoal.atomic`: a temporary sibling, then
 ``os.replace``), so a crash leaves every file either as it was or complete.
 
 A loop's folder (`RunStore`) holds:
@@ -15,21 +15,22 @@ No MLflow or Prefect here.
 
 from __future__ import annotations
 
-import errno
 import json
-import os
 import zipfile
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from pathlib import Path
-from typing import BinaryIO
 
 import numpy as np
 import pandas as pd
 import torch
 
-from geoal.errors import CheckpointError, DiskError, RunError
+from geoal.atomic import atomic_write, write_csv, write_npz, write_text
+from geoal.errors import CheckpointError, RunError
 from geoal.fit import Fit
 from geoal.model import load_model, save_model
+
+__all__ = ["RunStore", "atomic_write", "contained", "save_figures", "write_csv", "write_npz",
+           "write_text"]  # the atomic writers re-exported: callers write through the store
 
 
 def contained(root: str | Path, *parts: str) -> Path:
@@ -46,52 +47,6 @@ def contained(root: str | Path, *parts: str) -> Path:
         raise RunError(f"{'/'.join(parts)}: resolves to {path}, outside the outputs root {base}; "
                        "use names without separators or '..' (and no links out of the root)")
     return path
-
-
-_DISK_FULL = (errno.ENOSPC, errno.EDQUOT, errno.EROFS)
-
-
-def atomic_write(path: Path, write: Callable[[BinaryIO], None]) -> Path:
-    """Write ``path`` through ``write(handle)`` on a temporary sibling, flushed to the disk
-    (``fsync``: a full disk fails here, not after the rename), then renamed into place.
-
-    Raises:
-        DiskError: the disk is full or read-only (the temporary file is removed; ``path`` is
-            as it was).
-    """
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp")
-    try:
-        with open(tmp, "wb") as fh:
-            write(fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except OSError as err:
-        if err.errno in _DISK_FULL:
-            raise DiskError(
-                f"{path}: cannot be written ({err.strerror}); free space under {path.parent} "
-                "(or make it writable) and rerun the same command: the run continues from its "
-                "last complete file") from None
-        raise
-    finally:
-        tmp.unlink(missing_ok=True)
-    return path
-
-
-def write_text(path: Path, text: str) -> Path:
-    """``text`` (UTF-8) to ``path``, atomically."""
-    return atomic_write(path, lambda fh: fh.write(text.encode()))
-
-
-def write_csv(path: Path, frame: pd.DataFrame) -> Path:
-    """A table to ``path`` (no index), atomically."""
-    return atomic_write(path, lambda fh: frame.to_csv(fh, index=False))
-
-
-def write_npz(path: Path, arrays: Mapping[str, np.ndarray]) -> Path:
-    """Arrays to an uncompressed .npz, atomically."""
-    return atomic_write(path, lambda fh: np.savez(fh, **arrays))
 
 
 def save_figures(folder: Path, figures: Mapping[str, object], dpi: int = 120) -> list[Path]:

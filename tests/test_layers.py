@@ -72,3 +72,99 @@ def test_math_model_and_registry_import_no_orchestration(modules_after, module):
 
 def test_a_config_imports_only_the_experiment_it_names(modules_after):
     assert not modules_after["a config"] & set(HEAVY)
+
+
+# ---------------------------------------------------------------- the import order, statically
+
+import ast  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+PACKAGES = ("geoal.model", "geoal.geometry", "geoal.data")  # units with their submodules
+
+
+def import_order(doc: Path = ROOT / "docs" / "ARCHITECTURE.md") -> list[list[str]]:
+    """The "Import order" block of docs/ARCHITECTURE.md: units per line, top first."""
+    text = doc.read_text().split("## Import order", 1)[1]
+    block = text.split("```", 2)[1]
+    return [line.split() for line in block.strip().splitlines() if line.strip()]
+
+
+def modules(root: Path, tops: tuple[str, ...] = ("geoal", "flows")) -> dict[str, Path]:
+    """Dotted name → file of every module under ``root/<top>``."""
+    out = {}
+    for top in tops:
+        for path in sorted((root / top).rglob("*.py")):
+            parts = path.relative_to(root).with_suffix("").parts
+            out[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = path
+    return out
+
+
+def unit_of(name: str, units: set[str]) -> str | None:
+    """The unit a module belongs to: itself, or the package of `PACKAGES` / ``flows`` above it."""
+    for package in (*PACKAGES, "flows"):
+        if name == package or name.startswith(package + "."):
+            return package if package in units else None
+    return name if name in units else None
+
+
+def imports_of(name: str, path: Path, known: dict[str, Path]) -> set[str]:
+    """The known modules ``name`` imports anywhere in its syntax tree (functions included)."""
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            targets = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                up = package.split(".")[: len(package.split(".")) - node.level + 1]
+                base = ".".join([*up, *([node.module] if node.module else [])])
+            targets = [f"{base}.{a.name}" if f"{base}.{a.name}" in known else base
+                       for a in node.names]
+        else:
+            continue
+        for target in targets:
+            while target and target not in known:  # `import geoal.model.iwae` → that module
+                target = target.rpartition(".")[0]
+            if target:
+                out.add(target)
+    return out
+
+
+def upward_imports(root: Path, order: list[list[str]], tops=("geoal", "flows")) -> list[str]:
+    """Every import that points up (or sideways) ``order``, as "a → b (line i → line j)", and
+    every module no line names."""
+    level = {u: i for i, line in enumerate(order) for u in line}
+    known = modules(root, tops)
+    bad = []
+    for name, path in known.items():
+        unit = unit_of(name, set(level))
+        if unit is None:
+            bad.append(f"{name}: in no line of the import order")
+            continue
+        for target in imports_of(name, path, known):
+            other = unit_of(target, set(level))
+            if other is not None and other != unit and level[other] <= level[unit]:
+                bad.append(f"{name} → {target} (line {level[unit] + 1} → line {level[other] + 1})")
+    return sorted(bad)
+
+
+def test_every_import_points_down_the_documented_order():
+    assert upward_imports(ROOT, import_order()) == []
+
+
+def test_the_order_check_finds_an_upward_import_inside_a_function(tmp_path):
+    """The check itself, on a package with the shape of the old config ↔ experiments cycle:
+    config imports the registry of the experiments (inside a function), which import config."""
+    pkg = tmp_path / "geoal"
+    (pkg / "experiments").mkdir(parents=True)
+    (pkg / "__init__.py").write_text("")
+    (pkg / "config.py").write_text("def f():\n    from geoal.experiments import get\n")
+    (pkg / "experiments" / "__init__.py").write_text("from geoal.experiments.base import get\n")
+    (pkg / "experiments" / "base.py").write_text("from geoal import config\nget = 1\n")
+    order = [["geoal.experiments"], ["geoal.experiments.base"], ["geoal.config"], ["geoal"]]
+    assert upward_imports(tmp_path, order, tops=("geoal",)) == [
+        "geoal.config → geoal.experiments (line 3 → line 1)"]
+    (pkg / "stray.py").write_text("")
+    assert "geoal.stray: in no line of the import order" in upward_imports(tmp_path, order, ("geoal",))

@@ -24,7 +24,6 @@ stream flow).
 
 from __future__ import annotations
 
-import importlib
 from abc import ABC, abstractmethod
 from functools import cached_property
 from typing import TYPE_CHECKING, ClassVar, Literal
@@ -33,6 +32,10 @@ import numpy as np
 
 from geoal.config import DataSection, ExperimentConfig
 from geoal.errors import ConfigError
+from geoal.registry import EXPERIMENTS, add_experiment, get_experiment
+
+__all__ = ["EXPERIMENTS", "Experiment", "PoolExperiment", "StreamExperiment", "anchor_points",
+           "experiment", "get_experiment", "register"]
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -43,15 +46,6 @@ if TYPE_CHECKING:
     from geoal.oracle import Oracle
     from geoal.store import RunStore
     from geoal.stream import StreamRound
-
-EXPERIMENTS: dict[str, type[Experiment]] = {}
-"""The registry: ``data.kind`` → experiment class (built-ins appear once first asked for)."""
-
-BUILTIN = {"toy": "geoal.experiments.toy", "npz": "geoal.experiments.npz",
-           "pendulum": "geoal.experiments.pendulum", "panda": "geoal.experiments.panda",
-           "demos": "geoal.experiments.demos"}
-"""Built-in experiments by kind → the module that registers them (imported on first use)."""
-
 
 class Experiment(ABC):
     """One experiment of a run, built from the run's config.
@@ -209,15 +203,6 @@ class StreamExperiment(Experiment):
         return {}
 
 
-def check_centres(cfg: ExperimentConfig, n_train: int) -> None:
-    """K-means places ``model.n_centres`` RBF centres on the training latents: it needs at least
-    as many points. Raises `ConfigError` before anything runs."""
-    if n_train < cfg.model.n_centres:
-        raise ConfigError(f"model.n_centres: {cfg.model.n_centres} RBF centres need at least as "
-                          f"many training points, the data have {n_train}; lower model.n_centres "
-                          f"(e.g. --set model.n_centres={max(1, n_train // 4)}) or add data")
-
-
 def anchor_points(record: StreamRound) -> dict[str, np.ndarray]:
     """A1, A2, … → (2,) latent: the start and end of the round's geodesics."""
     ends = {}
@@ -228,43 +213,14 @@ def anchor_points(record: StreamRound) -> dict[str, np.ndarray]:
 
 
 def register(cls: type[Experiment]) -> type[Experiment]:
-    """Class decorator: add an experiment to `EXPERIMENTS` under its ``kind``."""
-    kind = getattr(cls, "kind", None)
-    data = getattr(cls, "Data", None)
-    if not kind or data is None or data.model_fields["kind"].default != kind:
-        raise TypeError(f"{cls.__name__}: an experiment needs a kind and a nested Data section "
-                        "whose kind field defaults to it")
-    if kind in EXPERIMENTS and EXPERIMENTS[kind].__qualname__ != cls.__qualname__:
-        raise ValueError(f"an experiment named {kind!r} is already registered")
-    EXPERIMENTS[kind] = cls
-    return cls
-
-
-def get_experiment(kind: str) -> type[Experiment]:
-    """The experiment class registered as ``kind`` (a built-in is imported on first use), or
-    ``module:ClassName`` of a user's experiment (the module is imported, which registers it).
+    """Class decorator: add an experiment to the registry (`geoal.registry.EXPERIMENTS`) under
+    its ``kind``.
 
     Raises:
-        ConfigError: no experiment of that name.
+        TypeError: no ``kind``, or no nested ``Data`` section whose ``kind`` defaults to it.
+        ValueError: another class is registered under that kind.
     """
-    if ":" in kind:
-        module, _, attr = kind.partition(":")
-        try:
-            cls = getattr(importlib.import_module(module), attr)
-        except (ImportError, AttributeError) as err:
-            raise ConfigError(f"data.kind: cannot import {kind!r} ({err.__class__.__name__}: "
-                              f"{err}); give 'module:ClassName' of an Experiment importable "
-                              "from here") from None
-        if not (isinstance(cls, type) and issubclass(cls, Experiment)):
-            raise ConfigError(f"data.kind: {kind!r} is not a geoal.experiments.Experiment")
-        return register(cls)
-    if kind not in EXPERIMENTS and kind in BUILTIN:
-        importlib.import_module(BUILTIN[kind])
-    if kind not in EXPERIMENTS:
-        known = ", ".join(sorted(set(EXPERIMENTS) | set(BUILTIN)))
-        raise ConfigError(f"data.kind: unknown experiment {kind!r}; known: {known} (a plugin "
-                          "registers itself with @geoal.experiments.register when imported)")
-    return EXPERIMENTS[kind]
+    return add_experiment(cls)
 
 
 def experiment(cfg: ExperimentConfig) -> Experiment:

@@ -25,7 +25,8 @@ import numpy as np
 from geoal.config import DataSection
 from geoal.data import npz_columns, read_arrays
 from geoal.errors import ConfigError, DataError
-from geoal.experiments.base import StreamExperiment, check_centres, register
+from geoal.experiments.base import StreamExperiment, register
+from geoal.fit import check_centres
 from geoal.oracle import Demonstration, Oracle
 
 

@@ -30,7 +30,8 @@ from geoal.data.pendulum import (
     recover_angle,
     render,
 )
-from geoal.experiments.base import StreamExperiment, anchor_points, check_centres, register
+from geoal.experiments.base import StreamExperiment, anchor_points, register
+from geoal.fit import check_centres
 from geoal.geometry import log_mf_grid
 from geoal.oracle import Demonstration, Oracle
 

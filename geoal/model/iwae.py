@@ -16,6 +16,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from geoal.atomic import atomic_write
 from geoal.config import ModelConfig
 from geoal.errors import CheckpointError
 from geoal.model.bound import iwae_bound, log_normal_diag, log_standard_normal
@@ -200,8 +201,6 @@ def save_model(model: IWAE, path: str | Path, meta: dict | None = None) -> Path:
         "state_dict": model.state_dict(),
         "meta": meta or {},
     }
-    from geoal.store import atomic_write  # here: geoal.store imports this module
-
     return atomic_write(path, lambda fh: torch.save(blob, fh))
 
 
