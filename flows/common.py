@@ -14,12 +14,15 @@ from pathlib import Path
 import httpx
 import pandas as pd
 import torch
+from prefect import task
+from prefect.cache_policies import NO_CACHE
 from prefect.task_runners import TaskRunner, ThreadPoolTaskRunner
 
 from geoal import machine, report, runs, settings, stop
 from geoal.config import ExperimentConfig
 from geoal.errors import GeoalError, RunError
-from geoal.store import contained, save_figures
+from geoal.experiments import experiment
+from geoal.store import DATA, RunStore, contained, save_figures
 from geoal.tracking import Tracker, check_store, experiment_url, run_url
 
 log = logging.getLogger("geoal.flows")
@@ -338,3 +341,21 @@ def lane_runner(cfg: ExperimentConfig) -> Iterator[tuple[TaskRunner, ExperimentC
             os.environ.pop("PREFECT_API_URL", None)
         else:
             os.environ["PREFECT_API_URL"] = saved
+
+
+@task(cache_policy=NO_CACHE, task_run_name="data")
+def data_task(config: ExperimentConfig, folder: str, uri: str, run_ids: list[str]) -> str:
+    """The experiment's data, made once and kept in the run's folder (an interrupted flow run's
+    copy is kept), logged as the datasets of every run in ``run_ids``; returns the folder."""
+    cfg, store = setup(config), RunStore(folder)
+    exp = experiment(cfg)
+    if store.arrays(DATA) is None:
+        store.save_arrays(DATA, exp.run_arrays())
+    arrays = store.arrays(DATA)
+    source = (Path(folder) / f"{DATA}.npz").absolute().as_uri()
+    tracker = Tracker(cfg.name, uri)
+    for run_id in run_ids:
+        tracker.log_datasets(run_id, {k: arrays[k] for k in exp.DATASETS}, source, exp.DATASETS)
+    log.info("data: %s → %s", ", ".join(f"{k} {tuple(arrays[k].shape)}" for k in exp.DATASETS),
+             source)
+    return folder

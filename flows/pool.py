@@ -25,8 +25,10 @@ from prefect.futures import as_completed
 from prefect.task_runners import ThreadPoolTaskRunner
 
 from flows.common import (
+    DATA,
     RunResult,
     backfill,
+    data_task,
     end_status,
     flow_run_name,
     lane_runner,
@@ -54,38 +56,11 @@ log = logging.getLogger("geoal.flows.pool")
 
 FINAL_MODEL = "final_model"
 """The name of a lane's final model in MLflow (``models:/…`` via the lane run's logged models)."""
-COLUMNS = ("strategy", "seeds", "final_mean", "final_std", "auc_mean", "auc_std",
-           "auc_ratio_random", "wins_random")
-"""The comparison's columns the command line prints."""
-
-
-DATA = "data"
-"""The run's data set: ``<run folder>/data.npz`` (`geoal.data.Dataset.arrays`)."""
-CONTEXTS = {"train": "training", "test": "test", "pool": "pool"}
-"""The datasets logged on the runs, with their MLflow context."""
 
 
 def run_data(folder: str | Path) -> Dataset:
     """The data set the run's data task wrote."""
     return Dataset.from_arrays(RunStore(folder).arrays(DATA))
-
-
-@task(cache_policy=NO_CACHE, task_run_name="data")
-def data_task(config: ExperimentConfig, folder: str, uri: str, run_ids: list[str]) -> str:
-    """Generate (or load) the experiment's data once, keep it in the run's folder (an earlier,
-    interrupted flow run's copy is kept) and log train, test and pool as the datasets of the
-    parent run and every lane."""
-    cfg, store = setup(config), RunStore(folder)
-    if store.arrays(DATA) is None:
-        store.save_arrays(DATA, experiment(cfg).dataset().arrays())
-    dataset = run_data(folder)
-    tracker = Tracker(cfg.name, uri)
-    source = (Path(folder) / f"{DATA}.npz").absolute().as_uri()
-    for run_id in run_ids:
-        tracker.log_datasets(run_id, {k: getattr(dataset, k) for k in CONTEXTS}, source, CONTEXTS)
-    log.info("data: %d train, %d test, %d pool points of D = %d → %s", len(dataset.train),
-             len(dataset.test), len(dataset.pool), dataset.dim, source)
-    return folder
 
 
 @task(cache_policy=NO_CACHE, task_run_name="round0-seed{seed}")
@@ -95,17 +70,15 @@ def round_zero(config: ExperimentConfig, seed: int, folder: str, data: str, uri:
     interrupted flow run if it finished there); the model is logged on the parent run."""
     cfg = setup(config)
     store, dataset = RunStore(folder), run_data(data)
-    if store.has_fit(0):
+    fit, earlier = store.fit_or_load(0, training_set(dataset, []),
+                                     lambda: fit_round(cfg, dataset, [], seed))
+    if earlier:
         log.info("seed %d round 0: done in an earlier flow run", seed)
-        model, _ = load_model(Path(folder) / "round-0" / "model.pt")
     else:
-        fit = fit_round(cfg, dataset, [], seed)
-        store.save_fit(0, fit)
         log.info("seed %d round 0: test error %.4g, α %.3g, τ %.3g (%.0f s)", seed,
                  fit.metrics["test_recon_error"], fit.metrics["alpha"], fit.tau,
                  fit.metrics["train_seconds"])
-        model = fit.model
-    Tracker(cfg.name, uri).log_model(run_id, model, f"round0-seed{seed}", dataset.test[:5])
+    Tracker(cfg.name, uri).log_model(run_id, fit.model, f"round0-seed{seed}", dataset.test[:5])
     return folder
 
 
@@ -225,7 +198,7 @@ def pool_active_learning(config: ExperimentConfig, uri: str | None = None,
                                     [str(out / lane.name) for lane in keys], str(out)).result()
         table = pd.DataFrame(records)
         headline = report.headline(table)
-        summarize(tracker, run, cfg, headline, table[[c for c in COLUMNS if c in table]])
+        summarize(tracker, run, cfg, headline, table[[c for c in report.SUMMARY if c in table]])
         registered = ""
         if register_as:
             best = best_lane(RunStore(out).table("rounds"))  # every lane's, the comparison's
@@ -233,7 +206,7 @@ def pool_active_learning(config: ExperimentConfig, uri: str | None = None,
                                   register_as)
     log.info("%s: %s", cfg.name, headline)
     return RunResult(run.parent_run_id, tracker.experiment_id, str(out), run.resumed,
-                     {"comparison": records}, "comparison", COLUMNS, headline, registered)
+                     {"comparison": records}, "comparison", report.SUMMARY, headline, registered)
 
 
 def best_lane(rounds: pd.DataFrame) -> str:

@@ -16,7 +16,6 @@ n_demonstrations, n_exceeding, the experiment's extras); each round's figures un
 
 import functools
 import logging
-from pathlib import Path
 
 from prefect import flow, task
 from prefect.cache_policies import NO_CACHE
@@ -24,8 +23,10 @@ from prefect.task_runners import ThreadPoolTaskRunner
 
 from flows import human
 from flows.common import (
+    DATA,
     RunResult,
     backfill,
+    data_task,
     flow_run_name,
     open_run,
     publish,
@@ -49,31 +50,9 @@ log = logging.getLogger("geoal.flows.stream")
 COLUMNS = ("round", "pair", "max_mf_over_tau", "exceeds")
 """The trajectories' columns the command line prints first (the oracle's figures follow)."""
 _INTERNAL = ("max_mf", "length", "mf_spacing", "geodesic_seconds")
-DATA = "data"
-"""The run's initial data and anchors: ``<run folder>/data.npz`` (``initial``, ``anchors``)."""
-
-
 def model_name(r: int) -> str:
     """The MLflow model of round r's fit on the parent run."""
     return f"round-{r}"
-
-
-@task(cache_policy=NO_CACHE, task_run_name="data")
-def data_task(config: ExperimentConfig, folder: str, uri: str, run_id: str) -> str:
-    """The experiment's initial data and anchor observations, made once and kept in the run's
-    folder (an interrupted flow run's copy is kept), logged as the parent run's datasets."""
-    cfg, store = setup(config), RunStore(folder)
-    if store.arrays(DATA) is None:
-        exp = experiment(cfg)
-        store.save_arrays(DATA, {"initial": exp.initial_data(),
-                                 "anchors": exp.oracle.anchor_observations()})
-    arrays = store.arrays(DATA)
-    source = (Path(folder) / f"{DATA}.npz").absolute().as_uri()
-    Tracker(cfg.name, uri).log_datasets(run_id, arrays, source,
-                                        {"initial": "training", "anchors": "anchors"})
-    log.info("data: %d initial frames of D = %d, %d anchors → %s", *arrays["initial"].shape,
-             len(arrays["anchors"]), source)
-    return folder
 
 
 def oracle_of(cfg: ExperimentConfig, world: Oracle) -> Oracle:
@@ -144,7 +123,7 @@ def stream_active_learning(config: ExperimentConfig, uri: str | None = None,
     log.info("parent run %s: up to %d retrainings → %s", run.parent_run_id, cfg.stream.rounds,
              run.path)
     with running(tracker, run):
-        data = data_task.submit(cfg, str(run.path), tracker.uri, run.parent_run_id)
+        data = data_task.submit(cfg, str(run.path), tracker.uri, [run.parent_run_id])
         folder = RunStore(stream_task.submit(cfg, str(run.path), tracker.uri,
                                              run.parent_run_id, data).result())
         rounds, trajectories = folder.table("rounds"), folder.table("trajectories")

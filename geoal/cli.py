@@ -227,8 +227,7 @@ def _compare(args: argparse.Namespace) -> int:
     existing = experiments(uri)
     names = [args.experiment] if args.experiment else existing
     shown = 0
-    cols = ["strategy", "runs", "lanes", "final_mean", "final_std", "auc_mean", "auc_std",
-            "auc_ratio_random", "final_ratio_random", "wins_random"]
+    cols = report.ACROSS_RUNS
     for name in names:
         tracker = Tracker(name, uri) if name in existing else None
         rounds = (report.lane_rounds(tracker.child_histories(report.ERROR, ("strategy", "seed")))

@@ -200,12 +200,10 @@ def lane_round(cfg: ExperimentConfig, dataset: Dataset, strategy: Strategy, lane
     acquired = list(state.acquired)
     if r == 0:
         current = round_zero
-    elif store.has_fit(r):  # saved before an interruption
-        current = store.load_fit(r, training_set(dataset, acquired))
     else:
         init = state.fit.model if acq.warm_start and state.fit is not None else None
-        current = fit_round(cfg, dataset, acquired, round_seed(lane.seed, r), init)
-        store.save_fit(r, current)
+        current, _ = store.fit_or_load(r, training_set(dataset, acquired), lambda: fit_round(
+            cfg, dataset, acquired, round_seed(lane.seed, r), init))
     idx: list[int] = list(state.pending)
     if r < acq.rounds and not idx:
         gen = torch.Generator().manual_seed(derive_seed(lane.seed, "acquire", strategy.name, r))

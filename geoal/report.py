@@ -231,12 +231,22 @@ def pick_regions(acquired: pd.DataFrame) -> pd.DataFrame:
     return share.join(share0).reindex(order).reset_index()
 
 
+SUMMARY = ("strategy", "seeds", "final_mean", "final_std", "auc_mean", "auc_std",
+           "auc_ratio_random", "wins_random")
+"""The comparison's columns a run prints, its parent run's description and Prefect artifact."""
+COLUMNS = ("strategy", "seeds", "final_mean", "final_std", "auc_mean", "auc_std",
+           "auc_ratio_random", "auc_log_ratio_std_random", "final_ratio_random", "wins_random")
+"""The comparison's columns in the full report (`render_report`)."""
+ACROSS_RUNS = ("strategy", "runs", "lanes", "final_mean", "final_std", "auc_mean", "auc_std",
+               "auc_ratio_random", "final_ratio_random", "wins_random")
+"""The columns of `geoal compare`: lanes pooled over runs."""
+
+
 def render_report(rounds: pd.DataFrame, acquired: pd.DataFrame | None = None) -> str:
     """Markdown: the comparison, per-region finals and AUCs, where the picks landed, and the
     pairwise AUC ratios."""
     table = comparison(rounds)
-    main = ["strategy", "seeds", "final_mean", "final_std", "auc_mean", "auc_std",
-            "auc_ratio_random", "auc_log_ratio_std_random", "final_ratio_random", "wins_random"]
+    main = list(COLUMNS)
     region = ["strategy"] + [c for c in table.columns if c.endswith("_mean")
                              and c.startswith(("auc_", "final_")) and c not in main]
     picks = pick_regions(acquired) if acquired is not None else pd.DataFrame()

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import json
 import zipfile
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 
 import numpy as np
@@ -29,8 +29,13 @@ from geoal.errors import CheckpointError, RunError
 from geoal.fit import Fit
 from geoal.model import load_model, save_model
 
-__all__ = ["RunStore", "atomic_write", "contained", "save_figures", "write_csv", "write_npz",
+__all__ = ["DATA", "RunStore", "atomic_write", "contained", "save_figures", "write_csv", "write_npz",
            "write_text"]  # the atomic writers re-exported: callers write through the store
+
+
+DATA = "data"
+"""The run's data: ``<run folder>/data.npz`` (`geoal.experiments.Experiment.run_arrays`),
+written once by the flow's data task, read by every other task and by `geoal decide`."""
 
 
 def contained(root: str | Path, *parts: str) -> Path:
@@ -151,6 +156,24 @@ class RunStore:
         save_model(fit.model, folder / "model.pt", meta={"alpha": fit.metrics["alpha"],
                                                          "tau": fit.metrics["tau"]})
         write_text(folder / "metrics.json", json.dumps(fit.metrics, indent=2))
+
+    def fit_or_load(self, r: int, x: torch.Tensor, train: Callable[[], Fit]) -> tuple[Fit, bool]:
+        """Round r's fit: read back (`load_fit`) where it was saved completely — a rerun after
+        an interruption — else ``train()``, saved (`save_fit`) before it is returned.
+
+        Args:
+            r: the round.
+            x: (N, D) the data round r trains on (the latents of a read-back fit).
+            train: makes the fit.
+
+        Returns:
+            The fit, and whether it was read back.
+        """
+        if self.has_fit(r):
+            return self.load_fit(r, x), True
+        fitted = train()
+        self.save_fit(r, fitted)
+        return fitted, False
 
     def load_fit(self, r: int, x: torch.Tensor) -> Fit:
         """Round r's fit as `save_fit` wrote it, its latents recomputed from its training data.

@@ -48,7 +48,7 @@ from geoal.geometry import (
 )
 from geoal.oracle import Demonstration, Oracle
 from geoal.seeding import derive_seed
-from geoal.store import RunStore, write_npz
+from geoal.store import DATA, RunStore, write_npz
 
 log = logging.getLogger(__name__)
 
@@ -316,7 +316,7 @@ def decide_in_run(store: RunStore, cfg: StreamConfig, r: int | None = None,
     """
     import time
 
-    data = store.arrays("data")
+    data = store.arrays(DATA)
     if data is None:
         raise ConfigError(f"{store.folder}: the run has no data.npz (its initial data and "
                           "anchors); decide on a run made by this version of geoal")
@@ -377,11 +377,8 @@ def stream_round(cfg: ExperimentConfig, x0: np.ndarray, oracle: Oracle, store: R
     scfg, r = cfg.stream, state.round
     shown = state.shown()
     x = torch.as_tensor(np.concatenate([x0, *(d.demo.observations for d in shown)]), dtype=torch.float32)
-    if store.has_fit(r):  # saved before an interruption
-        fitted = store.load_fit(r, x)
-    else:  # every round trains from the same seed: rounds differ only by their data
-        fitted = fit(cfg, x, seed, n_initial=len(x0))
-        store.save_fit(r, fitted)
+    # every round trains from the same seed: rounds differ only by their data
+    fitted, _ = store.fit_or_load(r, x, lambda: fit(cfg, x, seed, n_initial=len(x0)))
     trajs = trajectories(fitted, oracle, scfg, [d.demo for d in shown])
     exceeding = [k for k, t in enumerate(trajs) if t.exceeds]
     requested = exceeding if r < scfg.rounds else []

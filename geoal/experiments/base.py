@@ -79,15 +79,29 @@ class Experiment(ABC):
         `DataError`): called by ``geoal run`` and again at the flow's entry. `PoolExperiment`
         and `StreamExperiment` implement it."""
 
+    @abstractmethod
+    def run_arrays(self) -> dict[str, np.ndarray]:
+        """The arrays a run keeps as its ``data.npz`` (made once per run) and logs as the MLflow
+        datasets named in `DATASETS`."""
+
+    DATASETS: ClassVar[dict[str, str]]
+    """The arrays of `run_arrays` logged as MLflow datasets, each with its context."""
+
 
 class PoolExperiment(Experiment):
     """A pool-based experiment: training, test and pool arrays; strategies pick from the pool."""
 
     loop = "pool"
 
+    DATASETS = {"train": "training", "test": "test", "pool": "pool"}
+
     @abstractmethod
     def dataset(self) -> Dataset:
         """The training, test and pool data (checked against ``cfg.model``)."""
+
+    def run_arrays(self) -> dict[str, np.ndarray]:
+        """`dataset` as arrays (`geoal.data.Dataset.arrays`)."""
+        return self.dataset().arrays()
 
     def check(self) -> None:
         """The data load and fit the model, the strategies resolve, the pool holds the budget."""
@@ -149,9 +163,15 @@ class StreamExperiment(Experiment):
     x_dim: ClassVar[int]
     """The observation dimension the model must have (``model.x_dim``)."""
 
+    DATASETS = {"initial": "training", "anchors": "anchors"}
+
     @abstractmethod
     def initial_data(self) -> np.ndarray:
         """(N, D) float32: the data round 0 trains on."""
+
+    def run_arrays(self) -> dict[str, np.ndarray]:
+        """``initial`` (`initial_data`) and ``anchors`` (the oracle's anchor observations)."""
+        return {"initial": self.initial_data(), "anchors": self.oracle.anchor_observations()}
 
     @abstractmethod
     def make_oracle(self) -> Oracle:
