@@ -215,41 +215,59 @@ def _discrete(f: Map, start: torch.Tensor, opts: GeodesicOptions):
             y = f(subdivide(points, s)).double()
         return scale * float((y[1:] - y[:-1]).pow(2).sum())
 
-    with torch.no_grad():
-        y, J = value_and_jacobian(f, subdivide(p, s))  # (M, D), (M, D, d)
-    y, J = y.double(), J.double()
+    def linearise(points: torch.Tensor):  # f and J at the subdivided points, float64
+        with torch.no_grad():
+            y, J = value_and_jacobian(f, subdivide(points, s))  # (M, D), (M, D, d)
+        return y.double(), J.double()
+
+    y, J = linearise(p)
     e = scale * float((y[1:] - y[:-1]).pow(2).sum())
-    trace, lam, grow, iters = [e], None, 2.0, 0
-    eye = torch.eye((T - 2) * d, dtype=torch.float64)
+    trace, lam, iters = [e], None, 0
     while iters < opts.max_iter and T > 2:
         H, g = _block_system(J, y[1:] - y[:-1], s)
         if lam is None:
             lam = 1e-4 * float(H.diagonal().mean().clamp(min=1e-300))
-        step = None
-        while lam < 1e300:
-            trial_step = torch.linalg.solve(H + lam * eye, -g)  # (n,)
-            trial = p.clone()
-            trial[1:-1] += trial_step.view(T - 2, d).to(p.dtype)
-            e_trial = energy(trial)
-            if e_trial < e:
-                gain = float(-(g @ trial_step) - 0.5 * trial_step @ (H @ trial_step))
-                rho = (e - e_trial) / (2 * scale * max(gain, 1e-300))  # actual / predicted
-                lam *= max(1 / 3, 1 - (2 * rho - 1) ** 3)
-                grow, step = 2.0, trial
-                break
-            lam, grow = lam * grow, grow * 2
+        step, e_step, lam = _damped_step(H, g, lam, lambda delta, p=p: energy(_moved(p, delta)), e,
+                                         scale)
         if step is None:  # no damping lowers the energy: a minimum to working precision
             break
         iters += 1
-        decrease = (e - e_trial) / e
-        p, e = step, e_trial
+        decrease = (e - e_step) / e
+        p, e = _moved(p, step), e_step
         trace.append(e)
         if decrease < opts.tol:
             break
-        with torch.no_grad():
-            y, J = value_and_jacobian(f, subdivide(p, s))
-        y, J = y.double(), J.double()
+        y, J = linearise(p)
     return p, iters, trace
+
+
+def _moved(p: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
+    """The curve p (T, d) with its interior points moved by ``delta`` ((T − 2) d,)."""
+    out = p.clone()
+    out[1:-1] += delta.view(len(p) - 2, -1).to(p.dtype)
+    return out
+
+
+def _damped_step(H: torch.Tensor, g: torch.Tensor, lam: float, energy, e: float, scale: float):
+    """One Levenberg–Marquardt step: solve (H + λI) δ = −g, raising λ (by 2, 4, 8, … ×) until
+    ``energy(δ)`` is below ``e``; after a step that is, λ follows Nielsen's update from the
+    ratio of the actual to the predicted decrease.
+
+    Returns:
+        (δ, its energy, the next λ), or (None, e, λ) when no damping below 1e300 finds a lower
+        energy.
+    """
+    eye = torch.eye(len(g), dtype=H.dtype)
+    grow = 2.0
+    while lam < 1e300:
+        delta = torch.linalg.solve(H + lam * eye, -g)  # (n,)
+        e_trial = energy(delta)
+        if e_trial < e:
+            gain = float(-(g @ delta) - 0.5 * delta @ (H @ delta))  # of ½ Σ ‖r‖²
+            rho = (e - e_trial) / (2 * scale * max(gain, 1e-300))  # actual / predicted
+            return delta, e_trial, lam * max(1 / 3, 1 - (2 * rho - 1) ** 3)
+        lam, grow = lam * grow, grow * 2
+    return None, e, lam
 
 
 class _CurveNet(nn.Module):
@@ -297,6 +315,21 @@ def _nn(f: Map, z0: torch.Tensor, z1: torch.Tensor, n_points: int, opts: Geodesi
 # ---------------------------------------------------------------------------- entry point
 
 
+def _start(f: Map, z0: torch.Tensor, z1: torch.Tensor, method: str, n_points: int,
+           latents: torch.Tensor | None, opts: GeodesicOptions, graph: LatentGraph | None):
+    """The curve a method starts from, (n_points, d), and its dense length: the straight line,
+    or for the ``graph`` methods the graph path where it is shorter."""
+    line = straight_line(z0, z1, n_points)
+    start, start_length = line, _dense_length(f, line, opts)
+    if method.startswith("graph"):
+        if graph is None:
+            graph = LatentGraph.build(f, latents, opts, ends=torch.stack([z0, z1]))
+        path = resample(graph.path(z0, z1), n_points, f=f)
+        if (path_length := _dense_length(f, path, opts)) < start_length:
+            start, start_length = path, path_length
+    return start, start_length
+
+
 def geodesic(
     f: Map,
     z0: torch.Tensor,
@@ -332,16 +365,7 @@ def geodesic(
         raise GeodesicError("n_points must be at least 3")
     z0, z1 = z0.detach().flatten(), z1.detach().flatten()
     t0 = time.perf_counter()
-    line = straight_line(z0, z1, n_points)
-    line_length = _dense_length(f, line, opts)
-    start, start_length = line, line_length
-    if method.startswith("graph"):
-        if graph is None:
-            graph = LatentGraph.build(f, latents, opts, ends=torch.stack([z0, z1]))
-        path = resample(graph.path(z0, z1), n_points, f=f)
-        path_length = _dense_length(f, path, opts)
-        if path_length < line_length:
-            start, start_length = path, path_length
+    start, start_length = _start(f, z0, z1, method, n_points, latents, opts, graph)
     iters, trace = 0, []
     if method in ("graph+discrete", "discrete"):
         curve, iters, trace = _discrete(f, start, opts)
