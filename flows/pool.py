@@ -179,21 +179,7 @@ def pool_active_learning(config: ExperimentConfig, uri: str | None = None,
     log.info("parent run %s: %d strategies × %d seeds × %d rounds → %s", run.parent_run_id,
              len(acq.strategies), len(acq.seeds), acq.rounds, out)
     with running(tracker, run):
-        with lane_runner(cfg) as (runner, task_cfg):
-            data = runner.submit(data_task, {"config": task_cfg, "folder": str(out), "uri": tracker.uri,
-                                             "run_ids": [run.parent_run_id, *run.children.values()]})
-            zero = {seed: runner.submit(round_zero, {
-                "config": task_cfg, "seed": seed, "folder": str(contained(out, f"seed-{seed}")),
-                "data": data, "uri": tracker.uri, "run_id": run.parent_run_id})
-                for seed in acq.seeds}
-            futures = [runner.submit(lane_task, {
-                "config": task_cfg, "lane": lane, "round0": zero[lane.seed],
-                "folder": str(contained(out, lane.name)), "data": data,
-                "uri": tracker.uri, "run_id": run.children[lane.name]}) for lane in keys]
-            lane_of = {id(f): lane for f, lane in zip(futures, keys, strict=True)}
-            for done, f in enumerate(as_completed(futures), 1):  # progress over the lanes
-                f.result()
-                log.info("lane %s done: %d/%d lanes", lane_of[id(f)].name, done, len(futures))
+        _run_lanes(cfg, tracker.uri, run, keys)
         records = comparison.submit(cfg, str(out), tracker.uri, run.parent_run_id,
                                     [str(out / lane.name) for lane in keys], str(out)).result()
         table = pd.DataFrame(records)
@@ -207,6 +193,27 @@ def pool_active_learning(config: ExperimentConfig, uri: str | None = None,
     log.info("%s: %s", cfg.name, headline)
     return RunResult(run.parent_run_id, tracker.experiment_id, str(out), run.resumed,
                      {"comparison": records}, "comparison", report.SUMMARY, headline, registered)
+
+
+def _run_lanes(cfg: ExperimentConfig, uri: str, run, keys: list[Lane]) -> None:
+    """The data task, each seed's round 0 and every lane, on the config's task runner (lanes
+    in parallel on Dask), logging the lanes as they finish."""
+    out = run.path
+    with lane_runner(cfg) as (runner, task_cfg):
+        data = runner.submit(data_task, {"config": task_cfg, "folder": str(out), "uri": uri,
+                                         "run_ids": [run.parent_run_id, *run.children.values()]})
+        zero = {seed: runner.submit(round_zero, {
+            "config": task_cfg, "seed": seed, "folder": str(contained(out, f"seed-{seed}")),
+            "data": data, "uri": uri, "run_id": run.parent_run_id})
+            for seed in cfg.acquisition.seeds}
+        futures = [runner.submit(lane_task, {
+            "config": task_cfg, "lane": lane, "round0": zero[lane.seed],
+            "folder": str(contained(out, lane.name)), "data": data,
+            "uri": uri, "run_id": run.children[lane.name]}) for lane in keys]
+        lane_of = {id(f): lane for f, lane in zip(futures, keys, strict=True)}
+        for done, f in enumerate(as_completed(futures), 1):  # progress over the lanes
+            f.result()
+            log.info("lane %s done: %d/%d lanes", lane_of[id(f)].name, done, len(futures))
 
 
 def best_lane(rounds: pd.DataFrame) -> str:

@@ -386,6 +386,7 @@ def _runner_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The ``geoal`` command line: ``run`` and the tool commands (`_tool_commands`)."""
     parser = argparse.ArgumentParser(prog="geoal", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run", help="run the flow a config names (e.g. the toy comparison)")
@@ -401,6 +402,12 @@ def build_parser() -> argparse.ArgumentParser:
                      help="start a new run even if an unfinished run of this config exists "
                           "(by default a rerun continues it)")
     run.set_defaults(func=_run)
+    _tool_commands(sub)
+    return parser
+
+
+def _tool_commands(sub) -> None:
+    """The commands besides ``run``: demo, server, serve, compare, demonstrate, decide, ui."""
     demo = sub.add_parser("demo", help="train the toy model and write its figures")
     _config_arguments(demo, "train.lr=1e-3")
     demo.add_argument("--out", help="output folder (default: outputs/<config name>)")
@@ -448,7 +455,6 @@ def build_parser() -> argparse.ArgumentParser:
     ui = sub.add_parser("ui", help="open the MLflow UI on the project's store")
     ui.add_argument("--port", type=int, default=5000)
     ui.set_defaults(func=_ui)
-    return parser
 
 
 def _logging() -> None:

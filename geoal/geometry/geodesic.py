@@ -379,16 +379,7 @@ def geodesic(
         length, t, mf, spacing = _measure(f, curve, opts)
     with torch.no_grad():
         energy = float(curve_energy(f, subdivide(curve, opts.energy_subdivisions)))
-    return Geodesic(
-        points=curve.detach(),
-        length=length,
-        energy=energy,
-        t=t,
-        mf=mf,
-        mf_spacing=spacing,
-        method=method,
-        iterations=iters,
-        seconds=time.perf_counter() - t0,
-        start_length=start_length,
-        energy_trace=trace,
-    )
+    return Geodesic(points=curve.detach(), length=length, energy=energy, t=t, mf=mf,
+                    mf_spacing=spacing, method=method, iterations=iters,
+                    seconds=time.perf_counter() - t0, start_length=start_length,
+                    energy_trace=trace)
