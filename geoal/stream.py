@@ -32,6 +32,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+import pandas as pd
 import torch
 
 from geoal import stop
@@ -251,10 +252,16 @@ class StreamState:
         start = len(done)
         if len(rows) and (rows["round"] >= start).any():
             store.write("trajectories", rows[rows["round"] < start])
-        demos = recorded(stored)
-        last = done["requested"].iloc[-1] if start else "-"
-        stopped = start > cfg.rounds or not isinstance(last, str) or not last.strip()
-        return cls(start, demos, stopped)
+        stopped = start > cfg.rounds or (start > 0 and not requested_pairs(done)[-1])
+        return cls(start, recorded(stored), stopped)
+
+
+def requested_pairs(rounds: pd.DataFrame) -> list[list[str]]:
+    """Per row of a rounds table, the pairs whose demonstrations that round requested: its
+    ``requested`` column, pair names separated by spaces, read back as NaN where empty."""
+    if "requested" not in rounds:
+        return [[] for _ in range(len(rounds))]
+    return [v.split() if isinstance(v, str) else [] for v in rounds["requested"]]
 
 
 def recorded(stored: dict[str, np.ndarray] | None) -> tuple[Recorded, ...]:

@@ -264,3 +264,22 @@ def test_pendulum_quick_round_zero_is_the_papers_before(pendulum_quick_round_zer
     assert {n for n, t in trajs.items() if t.exceeds} == {"A2A3", "A4A1"}
     for name in ("A1A2", "A3A4"):
         assert trajs[name].metrics["max_angle_jump"] <= 10.0
+
+
+def test_the_loop_stops_after_a_round_that_requested_nothing(tmp_path):
+    """`StreamState.read`: a round whose ``requested`` cell is empty (read back as NaN) ended the
+    loop; one that requested pairs did not; the round limit ends it too."""
+    import pandas as pd
+
+    from geoal.stream import StreamState, requested_pairs
+
+    store, cfg = RunStore(tmp_path), StreamConfig(rounds=3)
+    assert StreamState.read(store, cfg) == StreamState(0, (), False)
+    store.write("rounds", pd.DataFrame({"round": [0], "requested": ["A1A2 A4A1"]}))
+    assert requested_pairs(store.table("rounds")) == [["A1A2", "A4A1"]]
+    assert not StreamState.read(store, cfg).stopped
+    store.write("rounds", pd.DataFrame({"round": [0, 1], "requested": ["A1A2", ""]}))
+    assert requested_pairs(store.table("rounds")) == [["A1A2"], []]
+    assert StreamState.read(store, cfg) == StreamState(2, (), True)
+    store.write("rounds", pd.DataFrame({"round": [0, 1, 2, 3], "requested": ["A1A2"] * 4}))
+    assert StreamState.read(store, cfg).stopped  # past the round limit
