@@ -118,7 +118,7 @@ def open_run(cfg: ExperimentConfig, flow_name: str, uri: str | None, outputs: st
     root = contained(outputs or settings.OUTPUTS_DIR, cfg.name)
     key = runs.run_key(cfg)
     runtime = machine.resolved(cfg)
-    ran = machine.runtime_tags(cfg)  # what ran: on the parent and every child, new or resumed
+    ran = machine.runtime_tags(cfg, runtime)  # what ran: on the parent and every child, new or resumed
     with runs.claiming(root, key):
         run = None if fresh else runs.claim(root, key, tracker.uri, other_version, runtime)
         if run is None:
@@ -349,9 +349,10 @@ def data_task(config: ExperimentConfig, folder: str, uri: str, run_ids: list[str
     copy is kept), logged as the datasets of every run in ``run_ids``; returns the folder."""
     cfg, store = setup(config), RunStore(folder)
     exp = experiment(cfg)
-    if store.arrays(DATA) is None:
-        store.save_arrays(DATA, exp.run_arrays())
     arrays = store.arrays(DATA)
+    if arrays is None:
+        arrays = exp.run_arrays()
+        store.save_arrays(DATA, arrays)
     source = (Path(folder) / f"{DATA}.npz").absolute().as_uri()
     tracker = Tracker(cfg.name, uri)
     for run_id in run_ids:

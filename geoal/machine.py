@@ -223,11 +223,12 @@ def resolved(cfg: ExperimentConfig) -> dict[str, str]:
     return {"precision": resolve_precision(cfg, device), "device": device.type}
 
 
-def runtime_tags(cfg: ExperimentConfig) -> dict[str, str]:
-    """What ran, as MLflow tags (``runtime.*``): the resolved precision and device, the
-    versions of torch, lightning, mlflow and prefect, the CPU model and torch's CPU capability
-    (or the GPU's name), and the torch thread count. Reads no torch kernel."""
-    tags = {f"runtime.{k}": v for k, v in resolved(cfg).items()}
+def runtime_tags(cfg: ExperimentConfig, runtime: dict[str, str] | None = None) -> dict[str, str]:
+    """What ran, as MLflow tags (``runtime.*``): the resolved precision and device (``runtime``,
+    `resolved` of ``cfg`` when not given), the versions of torch, lightning, mlflow and prefect,
+    the CPU model and torch's CPU capability (or the GPU's name), and the torch thread count.
+    Reads no torch kernel."""
+    tags = {f"runtime.{k}": v for k, v in (runtime or resolved(cfg)).items()}
     for package in ("torch", "lightning", "mlflow", "prefect"):
         try:
             tags[f"runtime.{package}"] = metadata.version(package)

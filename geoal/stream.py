@@ -28,6 +28,7 @@ No MLflow or Prefect here: the caller passes ``on_round`` to record each round w
 from __future__ import annotations
 
 import logging
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -321,8 +322,6 @@ def decide_in_run(store: RunStore, cfg: StreamConfig, r: int | None = None,
         ConfigError: no such pair or round, the run has no data.npz, or ``observations`` is
             not (2, D).
     """
-    import time
-
     data = store.arrays(DATA)
     if data is None:
         raise ConfigError(f"{store.folder}: the run has no data.npz (its initial data and "

@@ -151,7 +151,9 @@ def _dense_length(f: Map, points: torch.Tensor, opts: GeodesicOptions) -> float:
 
 
 def _block_system(J: torch.Tensor, r: torch.Tensor, s: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Gauss–Newton system of the subdivided energy in the interior points of a (T, d) curve.
+    """Gauss–Newton system of the subdivided energy in the interior points of a (T, d) curve
+    (the curve energy of paper Section methods-geodesic, discretised as in `geoal.geometry.curve`;
+    Gauss–Newton is geoal's solver, not the paper's network curve).
 
     Residual m of the subdivided curve q = `subdivide`(p, s) is r_m = f(q_{m+1}) − f(q_m); it
     lies on segment k = m // s, between the fractions a0 = (m mod s)/s and a1 = a0 + 1/s, so
@@ -210,10 +212,12 @@ def _discrete(f: Map, start: torch.Tensor, opts: GeodesicOptions):
     T, d = p.shape
     scale = (T - 1) * s  # the energy's factor: (M − 1) Σ ‖r_m‖²
 
+    def energy_of(y: torch.Tensor) -> float:  # (M, D) f at the subdivided points, float64
+        return scale * float((y[1:] - y[:-1]).pow(2).sum())
+
     def energy(points: torch.Tensor) -> float:
         with torch.no_grad():
-            y = f(subdivide(points, s)).double()
-        return scale * float((y[1:] - y[:-1]).pow(2).sum())
+            return energy_of(f(subdivide(points, s)).double())
 
     def linearise(points: torch.Tensor):  # f and J at the subdivided points, float64
         with torch.no_grad():
@@ -221,7 +225,7 @@ def _discrete(f: Map, start: torch.Tensor, opts: GeodesicOptions):
         return y.double(), J.double()
 
     y, J = linearise(p)
-    e = scale * float((y[1:] - y[:-1]).pow(2).sum())
+    e = energy_of(y)
     trace, lam, iters = [e], None, 0
     while iters < opts.max_iter and T > 2:
         H, g = _block_system(J, y[1:] - y[:-1], s)
