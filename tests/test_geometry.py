@@ -359,14 +359,20 @@ def test_gauss_newton_system_is_the_residuals_jacobian_squared(s):
 
 
 def test_value_and_jacobian_of_a_plain_map_and_of_the_embedding(trained_toy):
+    """A plain map: f and its closed-form Jacobian (the sphere's columns, see `sphere`). The
+    trained embedding's one forward-mode pass: the map's values and torch.func.jacfwd of the map
+    as a plain callable, in float32."""
     from geoal.geometry.metric import value_and_jacobian
 
     z = torch.randn(9, 2, dtype=torch.float64)
     y, J = value_and_jacobian(sphere, z)
+    th, ph = z[:, 0], z[:, 1]
+    d_theta = torch.stack([th.cos() * ph.cos(), th.cos() * ph.sin(), -th.sin()], 1)  # (B, 3)
+    d_phi = torch.stack([-th.sin() * ph.sin(), th.sin() * ph.cos(), 0 * th], 1)
     torch.testing.assert_close(y, sphere(z), atol=0, rtol=0)
-    torch.testing.assert_close(J, jacobian(sphere, z), atol=0, rtol=0)
+    torch.testing.assert_close(J, torch.stack([d_theta, d_phi], 2), atol=1e-12, rtol=0)
     f = trained_toy[0].model.embedding
     zf = z.float()
     y, J = value_and_jacobian(f, zf)
     torch.testing.assert_close(y, f(zf), atol=1e-6, rtol=1e-6)
-    torch.testing.assert_close(J, f.jacobian(zf), atol=0, rtol=0)
+    torch.testing.assert_close(J, jacobian(lambda t: f(t), zf), atol=1e-4, rtol=1e-4)
