@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from typing import Annotated
 
 import torch
@@ -25,7 +25,7 @@ from pydantic import Field, ValidationError
 from geoal.config import Strict, one_line
 from geoal.errors import ConfigError
 from geoal.geometry import log_magnification_factor
-from geoal.registry import import_object
+from geoal.registry import import_object, registrar
 
 
 def threshold(mf: torch.Tensor, log_space: bool = False) -> float:
@@ -127,17 +127,7 @@ STRATEGIES: dict[str, type[Strategy]] = {}
 """The strategy registry: name → `Strategy` subclass."""
 
 
-def register(name: str) -> Callable[[type[Strategy]], type[Strategy]]:
-    """Class decorator adding a `Strategy` subclass to `STRATEGIES` under ``name``."""
-
-    def add(cls: type[Strategy]) -> type[Strategy]:
-        if name in STRATEGIES and STRATEGIES[name] is not cls:
-            raise ValueError(f"a strategy named {name!r} is already registered")
-        cls.name = name
-        STRATEGIES[name] = cls
-        return cls
-
-    return add
+register = registrar(STRATEGIES, "strategy")
 
 
 @register("mf")

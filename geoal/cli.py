@@ -344,12 +344,15 @@ def _decide(args: argparse.Namespace) -> int:
         if "observations" not in arrays:
             raise ConfigError(f"decide: {args.file} has no array 'observations'; {how}")
         observations = arrays["observations"]
-    d = decide_in_run(RunStore(folder), cfg.stream, args.round, args.pair, observations,
-                      label=Path(args.file).name if args.file else "observations")
-    ratio = d.max_mf_over_tau
-    verdict = "exceeds τ: ask for a demonstration" if ratio > 1 else "below τ: no demonstration"
-    print(f"{d.name} on round {d.round}: {verdict} (max MF / τ = {ratio:.3g}, τ = {d.tau:.4g}); "
-          f"geodesic length {d.geodesic.length:.4g}")
+    d = decide_in_run(RunStore(folder), cfg.stream, cfg.seed, args.round, args.pair,
+                      observations, label=Path(args.file).name if args.file else "observations")
+    verdict = "ask for a demonstration" if d.exceeds else "no demonstration"
+    print(f"{d.name} on round {d.round}: {verdict} (rule {d.rule}); geodesic length "
+          f"{d.geodesic.length:.4g}")
+    for name, ratio in d.ratios.items():  # every rule, so a user sees why a pair was flagged
+        unit = f"max MF / τ, τ = {d.tau:.4g}" if name == "mf" else "statistic / threshold"
+        mark = "  ← decides" if name == d.rule else ""
+        print(f"  {name:<12} {ratio:8.3g}  ({unit}; {'above' if ratio > 1 else 'below'}){mark}")
     print(f"decision {1e3 * d.seconds:.0f} ms; the round's latent graph (built once per model, "
           f"shared by its decisions) {1e3 * d.graph_seconds:.0f} ms")
     return 0

@@ -294,6 +294,29 @@ class AcquisitionConfig(Strict):
         return self
 
 
+class ReferenceConfig(Strict):
+    """The in-distribution curves a curve-level decision rule is calibrated on, made under each
+    round's model (`geoal.decision.reference_curves`): shortest paths through the k-NN graph of
+    the training latents, between random pairs of latents the graph connects. Not used by the
+    paper's ``mf`` rule, whose τ is `CalibrationConfig`'s."""
+
+    curves: Annotated[int, Field(ge=19)] = 200
+    """Reference curves per round (the conformal threshold needs at least 1 / false_alarm − 1)."""
+    false_alarm: Annotated[float, Field(gt=0, lt=1)] = 0.05
+    """Share of in-distribution curves a rule may flag: the threshold is the ⌈(n + 1)(1 − a)⌉-th
+    smallest of the n reference curves' maxima, a conformal bound on the false-alarm rate per
+    decision (not to be confused with the paper's α, the RBF variance scale)."""
+    nodes: PositiveInt = 2000
+    """At most this many training latents (drawn at random) are the graph's nodes."""
+    knn: PositiveInt = 8
+    """Neighbours per node of the k-NN graph."""
+    max_edge: PositiveFloat = 3.0
+    """Edges longer than this multiple of the median k-NN edge are dropped, so that no path
+    jumps across a gap in the data (the gap is what a rule must flag)."""
+    spacing: PositiveFloat = 1.0
+    """Points along a reference curve, as a fraction of the median k-NN edge apart."""
+
+
 class StreamConfig(Strict):
     """Stream-based active learning (paper Sections pendulum_experiment, robot_experiment):
     geodesics between the experiment's anchor states, MF against τ, a demonstration where it
@@ -329,6 +352,14 @@ class StreamConfig(Strict):
     edge across a thin high-MF gap measured with 2 chords skips the gap and looks cheap."""
     geodesic_graph_latents: PositiveInt = 3000
     """At most this many training latents (every n-th) enter the geodesic's graph."""
+    decision: str | dict[str, object] = "mf"
+    """The rule that decides whether a curve asks for a demonstration (`geoal.decision.RULES`):
+    ``mf``, the paper's max MF > τ; ``stretch`` or ``lambda_max``, geoal's, calibrated per curve
+    on ``reference``; or ``module:ClassName`` of a user's `geoal.decision.Rule`, alone or as a
+    mapping with the rule's own parameters. Every built-in rule's statistic is recorded beside
+    the deciding one's."""
+    reference: ReferenceConfig = ReferenceConfig()
+    """The in-distribution curves of the curve-level rules."""
     frames: Annotated[int, Field(ge=2)] = 24
     """Decoded frames per trajectory (spaced as ``frame_spacing`` says): the image strips and
     the smoothness figures (largest angle jump, largest consecutive-frame distance)."""

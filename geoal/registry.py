@@ -10,6 +10,7 @@ registers itself (`geoal.experiments.register`) as it is imported.
 from __future__ import annotations
 
 import importlib
+from collections.abc import Callable
 
 from geoal.errors import ConfigError
 
@@ -88,3 +89,21 @@ def get_experiment(kind: str) -> type:
         raise ConfigError(f"data.kind: unknown experiment {kind!r}; known: {known} (a plugin "
                           "registers itself with @geoal.experiments.register when imported)")
     return EXPERIMENTS[kind]
+
+
+def registrar(table: dict[str, type], what: str) -> Callable[[str], Callable[[type], type]]:
+    """The ``@register("name")`` class decorator of one registry ``table`` (strategies, decision
+    rules): it sets the class's ``name`` and refuses a second class under a taken name."""
+
+    def register(name: str) -> Callable[[type], type]:
+        def add(cls: type) -> type:
+            if name in table and table[name] is not cls:
+                raise ValueError(f"a {what} named {name!r} is already registered")
+            cls.name = name
+            table[name] = cls
+            return cls
+
+        return add
+
+    register.__doc__ = f"Class decorator adding a {what} class to its registry under ``name``."
+    return register

@@ -2,12 +2,15 @@
 
 Round r (`stream_round`):
     train on the data set ∪ the demonstrations requested so far (from scratch, the paper's
-    "retrained with the new data") → calibrate α → τ
+    "retrained with the new data") → calibrate α → τ → the decision rules' thresholds
+    (`geoal.decision.calibrate`)
     → for each pair of anchors (A1→A2, …): geodesic between the encoder means of the anchors'
-      clean observations, MF along it (paper eq. acqfct on the curve), decoded frames
-    → every pair whose max MF exceeds τ requests a demonstration of that movement from the
-      oracle; its frames join the training data of round r + 1.
-The loop stops when no trajectory exceeds τ, or after ``stream.rounds`` retrainings. The decision
+      clean observations, every rule's statistic along it (the paper's: max MF, eq. acqfct on
+      the curve), decoded frames
+    → every pair whose statistic exceeds its threshold under ``stream.decision`` (the paper's:
+      max MF > τ) requests a demonstration of that movement from the oracle; its frames join the
+      training data of round r + 1.
+The loop stops when no trajectory exceeds, or after ``stream.rounds`` retrainings. The decision
 uses only points along the geodesics (stream-based: no pool is scored).
 
 Files (`geoal.store.RunStore`), written in this order in every round:
@@ -15,7 +18,8 @@ Files (`geoal.store.RunStore`), written in this order in every round:
     demos.npz          every demonstration recorded: observations (M, D), states (M, S),
                        round (M,), pair (M,) index into the pairs, demo (M,) index in its request
     round-<r>/trajectories.npz         points, t, mf, frame_t, frames, frame_mf per pair
-    trajectories.csv   one row per (round, pair): max_mf, max_mf_over_tau, exceeds, length, the
+    trajectories.csv   one row per (round, pair): max_mf, max_mf_over_tau, ratio_<rule> of the
+                       other rules, rule, ratio (the deciding rule's), exceeds, length, the
                        oracle's figures
     rounds.csv         one row per round: `geoal.fit.Fit.metrics`, n_demonstrations,
                        n_exceeding, per-pair figures, the experiment's extra metrics, requested
@@ -38,6 +42,7 @@ import torch
 
 from geoal import stop
 from geoal.config import ExperimentConfig, StreamConfig
+from geoal.decision import Decisions, along, calibrate
 from geoal.errors import CheckpointError, ConfigError
 from geoal.fit import Fit, fit
 from geoal.geometry import (
@@ -104,6 +109,10 @@ class Trajectory:
     """(F, D) decoder means at the frames."""
     frame_mf: np.ndarray
     """(F,) MF at the frames (interpolated from the dense samples)."""
+    rule: str = "mf"
+    """The rule that decides (``stream.decision``)."""
+    ratios: dict[str, float] = field(default_factory=dict)
+    """Every rule's statistic / threshold (`geoal.decision.Decisions.ratios`)."""
     metrics: dict[str, float] = field(default_factory=dict)
     """The oracle's figures (`Oracle.measure`)."""
 
@@ -113,20 +122,27 @@ class Trajectory:
 
     @property
     def max_mf_over_tau(self) -> float:
-        """Largest MF along the curve divided by τ: > 1 requests a demonstration."""
+        """Largest MF along the curve divided by τ: the paper's rule asks above 1."""
         return self.geodesic.max_mf / self.tau
 
     @property
+    def ratio(self) -> float:
+        """The deciding rule's statistic / threshold: > 1 requests a demonstration."""
+        return self.ratios.get(self.rule, self.max_mf_over_tau)
+
+    @property
     def exceeds(self) -> bool:
-        """Whether the MF along the curve exceeds τ anywhere."""
-        return self.max_mf_over_tau > 1.0
+        """Whether the deciding rule flags the curve."""
+        return self.ratio > 1.0
 
     def row(self) -> dict[str, float | str | bool]:
         """A flat record (trajectories.csv)."""
         g = self.geodesic
+        others = {f"ratio_{n}": v for n, v in self.ratios.items() if n != "mf"}
         return {"pair": self.name, "max_mf": g.max_mf, "max_mf_over_tau": self.max_mf_over_tau,
-                "exceeds": self.exceeds, "length": g.length, "mf_spacing": g.mf_spacing,
-                "geodesic_seconds": g.seconds, **self.metrics}
+                **others, "rule": self.rule, "ratio": self.ratio, "exceeds": self.exceeds,
+                "length": g.length, "mf_spacing": g.mf_spacing, "geodesic_seconds": g.seconds,
+                **self.metrics}
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The curve and frames as round-<r>/trajectories.npz holds them (keys ``<pair>_…``)."""
@@ -174,10 +190,22 @@ def frame_points(g: Geodesic, f, cfg: StreamConfig) -> tuple[torch.Tensor, np.nd
     return points, t.numpy()
 
 
-def trajectories(fit_: Fit, oracle: Oracle, cfg: StreamConfig,
+def round_decisions(fit_: Fit, cfg: StreamConfig, seed: int, r: int) -> Decisions:
+    """Round r's decision rules, calibrated under ``fit_``'s model (reference curves drawn from
+    the run's ``seed`` and the round)."""
+    return calibrate(cfg.decision, fit_.model.embedding, fit_.latents, fit_.tau, cfg.reference,
+                     derive_seed(seed, "reference", r))
+
+
+def judge(decisions: Decisions, fit_: Fit, g: Geodesic) -> dict[str, float]:
+    """Every rule's ratio for the geodesic ``g``, read at its dense MF samples."""
+    return decisions.ratios(along(fit_.model.embedding, resample(g.points, len(g.t))))
+
+
+def trajectories(fit_: Fit, oracle: Oracle, cfg: StreamConfig, decisions: Decisions,
                  shown: Sequence[Demonstration] = ()) -> list[Trajectory]:
-    """Geodesics between the anchors' latents under ``fit_``'s model, MF along them (paper eq.
-    acqfct on the curve), their decoded frames and the oracle's figures of them."""
+    """Geodesics between the anchors' latents under ``fit_``'s model, every rule's statistic
+    along them, their decoded frames and the oracle's figures of them."""
     model = fit_.model
     anchors = model.encoder_means(torch.as_tensor(oracle.anchor_observations()))  # (A, d)
     graph = round_graph(fit_, anchors, cfg)  # one graph for the round's pairs
@@ -189,8 +217,8 @@ def trajectories(fit_: Fit, oracle: Oracle, cfg: StreamConfig,
         with torch.no_grad():
             frames = model.decoder_mean(points).numpy()  # (F, D)
         frame_mf = np.interp(frame_t, g.t.numpy(), g.mf.numpy())
-        out.append(Trajectory(pair, g, fit_.tau, frame_t, frames, frame_mf,
-                              oracle.measure(frames, shown)))
+        out.append(Trajectory(pair, g, fit_.tau, frame_t, frames, frame_mf, decisions.rule,
+                              judge(decisions, fit_, g), oracle.measure(frames, shown)))
     return out
 
 
@@ -200,6 +228,8 @@ class StreamRound:
 
     round: int
     fit: Fit
+    decisions: Decisions
+    """The round's rules and thresholds."""
     trajectories: list[Trajectory]
     requested: list[Pair]
     """Pairs whose demonstrations were requested after this round (empty: none, or last round)."""
@@ -217,10 +247,13 @@ class StreamRound:
 
     def metrics(self) -> dict[str, float]:
         """The round's scalars: fit metrics, counts, per-pair max MF / τ and figures, extras."""
-        out = self.fit.metrics | {"n_demonstrations": float(self.n_demonstrations),
-                                  "n_exceeding": float(sum(t.exceeds for t in self.trajectories))}
+        out = self.fit.metrics | self.decisions.metrics() | {
+            "n_demonstrations": float(self.n_demonstrations),
+            "n_exceeding": float(sum(t.exceeds for t in self.trajectories))}
         for t in self.trajectories:
             out[f"max_mf_over_tau_{t.name}"] = t.max_mf_over_tau
+            out[f"ratio_{t.name}"] = t.ratio
+            out |= {f"ratio_{n}_{t.name}": v for n, v in t.ratios.items() if n != "mf"}
             out |= {f"{k}_{t.name}": v for k, v in t.metrics.items()}
         return out | self.extra
 
@@ -299,24 +332,29 @@ class RunDecision:
     geodesic: Geodesic
     """The curve and the MF along it."""
     tau: float
-    """That round's threshold."""
+    """That round's τ."""
+    rule: str
+    """The rule that decides (``stream.decision``)."""
+    ratios: dict[str, float]
+    """Every rule's statistic / threshold (`geoal.decision.Decisions.ratios`)."""
     graph_seconds: float
     """Wall time of the round's latent graph (built once per model)."""
     seconds: float
     """Wall time of the decision itself (`decide`)."""
 
     @property
-    def max_mf_over_tau(self) -> float:
-        """Largest MF along the curve divided by τ: > 1 asks for a demonstration."""
-        return self.geodesic.max_mf / self.tau
+    def exceeds(self) -> bool:
+        """Whether the deciding rule asks for a demonstration."""
+        return self.ratios[self.rule] > 1.0
 
 
-def decide_in_run(store: RunStore, cfg: StreamConfig, r: int | None = None,
+def decide_in_run(store: RunStore, cfg: StreamConfig, seed: int, r: int | None = None,
                   pair: str | None = None, observations: np.ndarray | None = None,
                   label: str = "observations") -> RunDecision:
     """The stream decision that round r (None: the last trained) of a saved run makes between
     two of its anchors (``pair``, e.g. ``A2A3``) or between two observations (2, D): the
-    round's model, its τ and its latent graph, as the loop built them (`trajectories`).
+    round's model, its τ, its rules' thresholds (from the run's ``seed``) and its latent graph,
+    as the loop built them (`trajectories`).
 
     Raises:
         ConfigError: no such pair or round, the run has no data.npz, or ``observations`` is
@@ -352,7 +390,10 @@ def decide_in_run(store: RunStore, cfg: StreamConfig, r: int | None = None,
     graph = round_graph(fit_, anchors, cfg)
     t1 = time.perf_counter()
     g = decide(fit_, z0, z1, cfg, graph)
-    return RunDecision(name, r, g, fit_.tau, t1 - t0, time.perf_counter() - t1)
+    seconds = time.perf_counter() - t1
+    decisions = round_decisions(fit_, cfg, seed, r)
+    return RunDecision(name, r, g, fit_.tau, decisions.rule, judge(decisions, fit_, g),
+                       t1 - t0, seconds)
 
 
 def _recorded(stored: dict[str, np.ndarray], r: int, pair: int, index: int) -> Recorded:
@@ -385,7 +426,8 @@ def stream_round(cfg: ExperimentConfig, x0: np.ndarray, oracle: Oracle, store: R
     x = torch.as_tensor(np.concatenate([x0, *(d.demo.observations for d in shown)]), dtype=torch.float32)
     # every round trains from the same seed: rounds differ only by their data
     fitted, _ = store.fit_or_load(r, x, lambda: fit(cfg, x, seed, n_initial=len(x0)))
-    trajs = trajectories(fitted, oracle, scfg, [d.demo for d in shown])
+    decisions = round_decisions(fitted, scfg, seed, r)
+    trajs = trajectories(fitted, oracle, scfg, decisions, [d.demo for d in shown])
     exceeding = [k for k, t in enumerate(trajs) if t.exceeds]
     requested = exceeding if r < scfg.rounds else []
     earlier = {(d.pair, d.index): d for d in state.demos if d.round == r}
@@ -405,17 +447,18 @@ def stream_round(cfg: ExperimentConfig, x0: np.ndarray, oracle: Oracle, store: R
                     "not requested again; kept", r, *key)
     new = sorted([*new, *earlier.values()], key=lambda d: (d.pair, d.index))
     _save_demos(store, [*shown, *new])
-    record = StreamRound(r, fitted, trajs, [trajs[k].pair for k in requested], shown, tuple(new))
+    record = StreamRound(r, fitted, decisions, trajs, [trajs[k].pair for k in requested], shown,
+                         tuple(new))
     if round_metrics is not None:
         record.extra = round_metrics(record)
     write_npz(store.round_dir(r) / "trajectories.npz", {k: v for t in trajs for k, v in t.arrays().items()})
     store.append("trajectories", [{"round": r, **t.row()} for t in trajs])
     store.append("rounds", [{"round": r, **record.metrics(),
                              "requested": " ".join(p.name for p in record.requested)}])
-    log.info("round %d: %s; τ %.3g; %s", r,
-             ", ".join(f"{t.name} {t.max_mf_over_tau:.2f}τ" for t in trajs), fitted.tau,
+    log.info("round %d (%s): %s; τ %.3g; %s", r, decisions.rule,
+             ", ".join(f"{t.name} {t.ratio:.2f}" for t in trajs), fitted.tau,
              f"requesting {', '.join(p.name for p in record.requested)}" if requested
-             else ("no trajectory exceeds τ" if not exceeding else "round limit reached"))
+             else ("no trajectory exceeds" if not exceeding else "round limit reached"))
     return record, StreamState(r + 1, (*shown, *new), stopped=not requested)
 
 

@@ -167,10 +167,10 @@ def test_flow_logs_each_rounds_model_its_data_and_a_description(pendulum_run):
 
 def test_decide_repeats_the_runs_own_decisions_and_refuses_bad_input(pendulum_run, monkeypatch,
                                                                       tmp_path, capsys):
-    """`geoal decide RUN_ID --pair P` on the run's last round gives the verdict and max MF / τ
-    the loop logged for that pair (the same round graph and solver); two observations from a
-    file decide too (an anchor pair given as observations: the same answer); bad input is one
-    line and exit 2."""
+    """`geoal decide RUN_ID --pair P` on the run's last round gives the verdict and every
+    rule's ratio the loop logged for that pair (the same round graph, solver and reference
+    curves); two observations from a file decide too (an anchor pair given as observations: the
+    same answer); bad input is one line and exit 2."""
     import numpy as np
     import pandas as pd
 
@@ -181,16 +181,21 @@ def test_decide_repeats_the_runs_own_decisions_and_refuses_bad_input(pendulum_ru
     monkeypatch.setattr(settings, "OUTPUTS_DIR", Path(result.out).parents[1])
     rows = pd.read_csv(Path(result.out) / "trajectories.csv")
     last = rows[rows["round"] == rows["round"].max()].set_index("pair")
+
+    def printed(out: str, pair: str) -> None:
+        for rule in ("mf", "stretch", "lambda_max"):
+            logged = last.loc[pair, "max_mf_over_tau" if rule == "mf" else f"ratio_{rule}"]
+            line = next(ln for ln in out.splitlines() if ln.split()[:1] == [rule])
+            assert f"{logged:.3g}" == line.split()[1], (line, logged)
+        assert ("ask for a demonstration" in out) == bool(last.loc[pair, "exceeds"])
+
     for pair in ("A1A2", "A2A3"):
         assert cli.main(["decide", result.parent_run_id, "--pair", pair]) == 0
-        out = capsys.readouterr().out
-        logged = last.loc[pair, "max_mf_over_tau"]
-        assert f"max MF / τ = {logged:.3g}" in out, (out, logged)
-        assert ("exceeds τ" in out) == bool(last.loc[pair, "exceeds"])
+        printed(capsys.readouterr().out, pair)
     anchors = np.load(Path(result.out) / "data.npz")["anchors"]
     np.savez(tmp_path / "two.npz", observations=anchors[[1, 2]])
     assert cli.main(["decide", result.parent_run_id, "--file", str(tmp_path / "two.npz")]) == 0
-    assert f"max MF / τ = {last.loc['A2A3', 'max_mf_over_tau']:.3g}" in capsys.readouterr().out
+    printed(capsys.readouterr().out, "A2A3")
     np.savez(tmp_path / "three.npz", observations=anchors[:3])
     for argv, message in [
         (["--pair", "A1A9"], "the run's pairs are A1A2, A2A3, A3A4, A4A1"),
@@ -216,13 +221,14 @@ def pendulum_quick_round_zero():
     from geoal.experiments.pendulum import fold_share
     from geoal.fit import fit
     from geoal.machine import resolve_precision
-    from geoal.stream import trajectories
+    from geoal.stream import round_decisions, trajectories
 
     cfg = load_config(Path(__file__).parents[1] / "configs" / "pendulum-quick.yaml")
     exp = experiment(cfg)
     x = torch.as_tensor(exp.initial_data(), dtype=torch.float32)
     result = fit(cfg, x, cfg.seed)
-    trajs = {t.name: t for t in trajectories(result, exp.oracle, cfg.stream)}
+    decisions = round_decisions(result, cfg.stream, cfg.seed, 0)
+    trajs = {t.name: t for t in trajectories(result, exp.oracle, cfg.stream, decisions)}
     return trajs, fold_share(result.latents.numpy(), exp.images.angles), resolve_precision(cfg)
 
 

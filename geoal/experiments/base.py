@@ -31,6 +31,7 @@ from typing import TYPE_CHECKING, ClassVar, Literal
 import numpy as np
 
 from geoal.config import DataSection, ExperimentConfig
+from geoal.decision import get_rule
 from geoal.errors import ConfigError
 from geoal.registry import EXPERIMENTS, add_experiment, get_experiment
 
@@ -195,6 +196,7 @@ class StreamExperiment(Experiment):
         if cfg.model.z_dim != 2:
             raise ConfigError(f"model.z_dim: the {self.kind} flow draws a 2-D latent map, got "
                               f"{cfg.model.z_dim}")
+        get_rule(cfg.stream.decision)  # an unknown rule or a bad parameter, before the run
 
     def x_reason(self) -> str:
         """Why the observations have ``x_dim`` dimensions (for the error message)."""
@@ -213,7 +215,7 @@ class StreamExperiment(Experiment):
         trajs = record.trajectories
         return {"latent_mf.png": plots.latent_mf_map(
             log_mf_grid(model.embedding, z), z, curves=[t.geodesic.points.numpy() for t in trajs],
-            curve_labels=[f"{t.name} ({t.max_mf_over_tau:.2g}τ)" for t in trajs],
+            curve_labels=[curve_label(t) for t in trajs],
             point_labels=anchor_points(record),
             title=f"{self.cfg.name}: log MF, round {record.round} (τ = {record.fit.tau:.3g})")}
 
@@ -221,6 +223,11 @@ class StreamExperiment(Experiment):
         """Figures of the whole run, drawn from the run's files once the loop has ended (none
         by default)."""
         return {}
+
+
+def curve_label(t) -> str:
+    """A trajectory's legend entry: its pair and its deciding rule's ratio (a `Trajectory`)."""
+    return f"{t.name} ({t.max_mf_over_tau:.2g}τ)" if t.rule == "mf" else f"{t.name} ({t.rule} {t.ratio:.2g})"
 
 
 def anchor_points(record: StreamRound) -> dict[str, np.ndarray]:

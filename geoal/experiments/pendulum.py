@@ -30,7 +30,7 @@ from geoal.data.pendulum import (
     recover_angle,
     render,
 )
-from geoal.experiments.base import StreamExperiment, anchor_points, register
+from geoal.experiments.base import StreamExperiment, anchor_points, curve_label, register
 from geoal.fit import check_centres
 from geoal.geometry import log_mf_grid
 from geoal.oracle import Demonstration, Oracle
@@ -160,7 +160,7 @@ class Pendulum(StreamExperiment):
         return {
             "latent_mf.png": plots.latent_mf_map(
                 log_mf_grid(model.embedding, z), z, curves=[t.geodesic.points.numpy() for t in trajs],
-                curve_labels=[f"{t.name} ({t.max_mf_over_tau:.2g}τ)" for t in trajs],
+                curve_labels=[curve_label(t) for t in trajs],
                 latent_colors=angles, latent_cmap="hsv", latent_label="true angle (°)",
                 point_labels=anchor_points(record),
                 title=f"{cfg.name}: log MF and geodesics, {tag}"),

@@ -1,0 +1,126 @@
+"""Every decision rule on every saved decision of stream runs: false alarms on in-distribution
+pairs and hits on round-0 gap pairs, per rule, with the oracle's verdict beside them.
+
+    .venv/bin/python benchmarks/stream_rules.py RUN_FOLDER [RUN_FOLDER ...] [--rejudge]
+
+Each RUN_FOLDER is ``outputs/<name>/<parent run id>/`` of a pendulum or Panda stream run.
+Ratios are the loop's own (trajectories.csv); ``--rejudge`` recomputes them from each round's
+saved model and geodesic with the current rules (for runs made before a rule existed).
+
+A pair is *in distribution* in round r when its anchors lie inside one range of the data (the
+pendulum's A1A2, A3A4) or when a demonstration of it was recorded before round r; a *gap* pair
+in round 0 crosses where there are no data (pendulum A2A3, A4A1; Panda A1A2). The oracle's
+verdict: the pendulum's decoded movement jumps by more than 10° per frame; the Panda's executed
+geodesic touches something.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import torch
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+from geoal.config import ExperimentConfig  # noqa: E402
+from geoal.decision import BUILTIN  # noqa: E402
+from geoal.store import DATA, RunStore  # noqa: E402
+from geoal.stream import judge, pairs, recorded, round_decisions, round_fit  # noqa: E402
+
+IN_RANGE = {"pendulum": {"A1A2", "A3A4"}, "panda": set()}
+"""Pairs whose anchors lie in one range of the initial data."""
+SMOOTH_DEG = 10.0
+
+
+def _config(store: RunStore) -> ExperimentConfig:
+    from geoal import settings, tracking
+
+    run_id = store.folder.name
+    cfg = tracking.run_config(settings.mlflow_tracking_uri(), run_id)
+    if cfg is None:
+        raise SystemExit(f"stream_rules: run {run_id} is not in {settings.mlflow_tracking_uri()}")
+    return ExperimentConfig.model_validate(cfg)
+
+
+def _rejudged(store: RunStore, cfg: ExperimentConfig) -> pd.DataFrame:
+    data = store.arrays(DATA)
+    names = [p.name for p in pairs(len(data["anchors"]), cfg.stream.cyclic)]
+    rows = []
+    for r in store.fitted_rounds():
+        saved = store.arrays(f"round-{r}/trajectories")
+        if saved is None:
+            continue
+        fit_ = round_fit(data["initial"], store, r)
+        decisions = round_decisions(fit_, cfg.stream, cfg.seed, r)
+        for name in names:
+            from geoal.geometry import Geodesic
+
+            g = Geodesic(torch.as_tensor(saved[f"{name}_points"]), 0.0, 0.0,
+                         torch.as_tensor(saved[f"{name}_t"]), torch.as_tensor(saved[f"{name}_mf"]),
+                         0.0, "saved", 0, 0.0, 0.0)
+            ratios = judge(decisions, fit_, g)
+            rows.append({"round": r, "pair": name, "max_mf_over_tau": ratios["mf"],
+                         **{f"ratio_{n}": v for n, v in ratios.items() if n != "mf"}})
+    return pd.DataFrame(rows)
+
+
+def decisions_of(folder: Path, rejudge: bool) -> pd.DataFrame:
+    """One row per (round, pair) of a run: every rule's ratio, in-distribution / gap, the
+    oracle's verdict."""
+    store = RunStore(folder)
+    cfg = _config(store)
+    kind = cfg.data.kind
+    saved = store.table("trajectories")
+    table = _rejudged(store, cfg) if rejudge else saved
+    oracle = saved.set_index(["round", "pair"])
+    demos = recorded(store.arrays("demos"))
+    names = sorted(set(table["pair"]), key=lambda p: int(p[1:].split("A")[0]))
+    rows = []
+    for _, row in table.iterrows():
+        r, pair = int(row["round"]), row["pair"]
+        k = names.index(pair) if pair in names else -1
+        shown = any(d.pair == k and d.round < r for d in demos)
+        o = oracle.loc[(r, pair)]
+        bad = (o["max_angle_jump"] > SMOOTH_DEG) if kind == "pendulum" else (o["contacts"] > 0)
+        rows.append({"config": cfg.name, "seed": cfg.seed, "round": r, "pair": pair,
+                     "in_distribution": pair in IN_RANGE.get(kind, set()) or shown,
+                     "gap": r == 0 and pair not in IN_RANGE.get(kind, set()),
+                     "oracle_bad": bool(bad),
+                     **{n: float(row["max_mf_over_tau" if n == "mf" else f"ratio_{n}"])
+                        for n in BUILTIN if n == "mf" or f"ratio_{n}" in row}})
+    return pd.DataFrame(rows)
+
+
+def summary(table: pd.DataFrame) -> pd.DataFrame:
+    """Per config and rule: false alarms on in-distribution pairs, hits on round-0 gap pairs,
+    agreement with the oracle."""
+    out = []
+    for (name,), t in table.groupby(["config"]):
+        inside, gap = t[t["in_distribution"]], t[t["gap"]]
+        for rule in (n for n in BUILTIN if n in t):
+            flag = t[rule] > 1
+            out.append({"config": name, "rule": rule,
+                        "in-distribution flagged": f"{int(flag[inside.index].sum())}/{len(inside)}",
+                        "round-0 gaps flagged": f"{int(flag[gap.index].sum())}/{len(gap)}",
+                        "agrees with the oracle": f"{int((flag == t['oracle_bad']).sum())}/{len(t)}"})
+    return pd.DataFrame(out)
+
+
+def main(argv: list[str]) -> None:
+    from geoal.report import markdown
+
+    rejudge = "--rejudge" in argv
+    folders = [Path(a) for a in argv if a != "--rejudge"]
+    table = pd.concat([decisions_of(f, rejudge) for f in folders], ignore_index=True)
+    with pd.option_context("display.width", 200):
+        print(table.round(3).to_string(index=False))
+    print()
+    print(markdown(summary(table), digits=3))
+    np.set_printoptions(precision=3)
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

@@ -1,0 +1,283 @@
+"""Stream decisions: does a curve between two anchors leave what the model has seen?
+
+A rule reads a curve through the decoder's embedding f = [μ, σ] (`Along`: the curve densely
+resampled, f and its Jacobian there), takes the maximum of a profile along it, and compares
+that with a threshold set under the round's model (`Rule.threshold`). ratio = statistic /
+threshold; a ratio above 1 asks for a demonstration.
+
+Rules are looked up by name in `RULES` (a user's as ``module:ClassName``, `get_rule`):
+
+* ``mf`` — the paper's rule (Section methods-threshold, eq. acqfct on the curve): max MF along
+  the curve against τ of `geoal.fit.Fit`, set pointwise over the training latents by
+  `geoal.config.CalibrationConfig`. MF = sqrt(det G) is a density in latent coordinates:
+  a retrained model that spreads its latents by s scales it by s⁻² (in 2-D), and an area
+  measure stays moderate where the decoder stretches one direction only (a cross-fade).
+* ``stretch`` — geoal's: the largest speed under G per unit of latent speed along the curve,
+  ‖J(c) ċ‖ / ‖ċ‖ (the integrand of the curve length, paper eq. length_final), which sees a
+  one-directional stretch.
+* ``lambda_max`` — geoal's: sqrt of G's largest eigenvalue, the stretch in the worst direction
+  at each point, whether or not the curve goes that way.
+
+Both of geoal's rules are calibrated per curve (a deviation from the paper's pointwise τ):
+the profile is divided by its median over in-distribution reference curves of the same model
+(`reference_curves`), so a global rescale of the latent cancels, and the threshold is the
+conformal order statistic of the reference curves' maxima (`conformal_threshold`), so that
+``stream.reference.false_alarm`` is the false-alarm rate per decision, not per point.
+
+Imports torch, scipy and the geometry only.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from pydantic import ValidationError
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components, dijkstra
+
+from geoal.config import ReferenceConfig, Strict, one_line
+from geoal.errors import ConfigError
+from geoal.geometry import half_logdet_of_jacobian, resample, value_and_jacobian
+from geoal.geometry.metric import METRIC_EPS, Map
+from geoal.registry import import_object, registrar
+
+
+@dataclass(frozen=True)
+class Along:
+    """A curve's points and the embedding there."""
+
+    points: torch.Tensor
+    """(M, d) points along the curve, in order."""
+    J: torch.Tensor
+    """(M, D, d) Jacobian of f at the points."""
+
+    def tangents(self) -> torch.Tensor:
+        """(M, d) unit tangents, float64: central differences, one-sided at the ends."""
+        p = self.points.double()
+        if len(p) < 2:
+            return torch.zeros_like(p)
+        d = torch.cat([p[1:2] - p[:1], p[2:] - p[:-2], p[-1:] - p[-2:-1]])  # (M, d)
+        return d / d.norm(dim=-1, keepdim=True).clamp(min=1e-300)
+
+
+def along(f: Map, points: torch.Tensor, chunk: int = 2048) -> Along:
+    """f's Jacobian at ``points`` (M, d), in chunks (`geoal.geometry.value_and_jacobian`)."""
+    with torch.no_grad():
+        J = torch.cat([value_and_jacobian(f, part)[1] for part in points.split(chunk)])
+    return Along(points, J)
+
+
+def conformal_threshold(maxima: torch.Tensor, false_alarm: float) -> float:
+    """The ⌈(n + 1)(1 − a)⌉-th smallest of n reference maxima: a new curve exchangeable with
+    them exceeds it with probability at most ``false_alarm`` = a (split conformal; Bates et
+    al., Ann. Stat. 2023).
+
+    Raises:
+        ValueError: fewer than 1 / a − 1 maxima (the order statistic would not exist).
+    """
+    n = len(maxima)
+    k = math.ceil((n + 1) * (1 - false_alarm))
+    if k > n:
+        raise ValueError(f"a conformal threshold at false-alarm rate {false_alarm} needs at least "
+                         f"{math.ceil(1 / false_alarm - 1)} reference curves, got {n}")
+    return float(torch.sort(maxima.double()).values[k - 1])
+
+
+def reference_curves(latents: torch.Tensor, cfg: ReferenceConfig,
+                     generator: torch.Generator) -> list[torch.Tensor]:
+    """``cfg.curves`` in-distribution curves through the training latents (N, d): shortest
+    paths of the k-NN graph between random pairs of nodes it connects, each resampled every
+    ``cfg.spacing`` median k-NN edges. Edges longer than ``cfg.max_edge`` median edges are
+    dropped, so that a path does not cross a gap in the data. Each curve is (P_i, d).
+
+    Raises:
+        ValueError: no two latents are connected.
+    """
+    pick = torch.randperm(len(latents), generator=generator)[: cfg.nodes]
+    z = latents[pick].double()  # (n, d)
+    k = min(cfg.knn, len(z) - 1)
+    dist, nbr = torch.cdist(z, z).fill_diagonal_(math.inf).topk(k, largest=False)  # (n, k)
+    median = float(dist.median())
+    keep = (dist <= cfg.max_edge * median).flatten()
+    src = torch.arange(len(z)).repeat_interleave(k)[keep].numpy()
+    dst, w = nbr.flatten()[keep].numpy(), dist.flatten()[keep].numpy()
+    graph = coo_matrix((w, (src, dst)), shape=(len(z), len(z))).tocsr()
+    graph = graph.maximum(graph.T)  # undirected
+    _, label = connected_components(graph, directed=False)
+    sizes = np.bincount(label)
+    if sizes.max() < 2:
+        raise ValueError("reference_curves: no two training latents are neighbours")
+    weights = torch.as_tensor(sizes[label] - 1, dtype=torch.float64)  # a node in a bigger part
+    sources = torch.multinomial(weights, cfg.curves, replacement=True, generator=generator)
+    curves = []
+    _, pred = dijkstra(graph, directed=False, indices=sources.numpy(), return_predecessors=True)
+    for row, s in enumerate(sources.tolist()):
+        same = np.flatnonzero((label == label[s]) & (np.arange(len(z)) != s))
+        t = int(same[torch.randint(len(same), (1,), generator=generator)])
+        path = [t]
+        while path[-1] != s:
+            path.append(int(pred[row, path[-1]]))
+        poly = z[path[::-1]]  # (L, d)
+        length = float((poly[1:] - poly[:-1]).norm(dim=-1).sum())
+        n = max(2, math.ceil(length / (cfg.spacing * median)) + 1)
+        curves.append(resample(poly, n).to(latents.dtype))
+    return curves
+
+
+@dataclass(frozen=True)
+class Threshold:
+    """What a rule compares a curve with under one model."""
+
+    value: float
+    """The threshold on the curve's statistic (for ``mf``: τ)."""
+    scale: float = 1.0
+    """The profile's unit: its median over the reference curves (1 for ``mf``)."""
+
+
+class Rule(ABC):
+    """A decision rule: a profile along a curve, its maximum, a threshold.
+
+    A rule with parameters declares them as a nested ``Params`` (a `geoal.config.Strict`
+    model); the config gives them beside the name, ``{name: my_rule, ...}``.
+    """
+
+    name: str = ""
+    curve_calibrated: bool = True
+    """The threshold comes from reference curves (`threshold`); False: from τ."""
+
+    class Params(Strict):
+        """No parameters."""
+
+    def __init__(self, params: Strict | None = None):
+        self.params = params if params is not None else self.Params()
+
+    @abstractmethod
+    def profile(self, a: Along) -> torch.Tensor:
+        """The statistic at each point of the curve: (M,) float64, in f's units."""
+
+    def statistic(self, a: Along, t: Threshold) -> float:
+        """The curve's maximum profile in the threshold's units."""
+        return float(self.profile(a).max()) / t.scale
+
+    def threshold(self, tau: float, reference: Sequence[Along], false_alarm: float) -> Threshold:
+        """The threshold under one model: the profile's median over ``reference`` as its unit,
+        the conformal order statistic of the reference curves' maxima as its value."""
+        profiles = [self.profile(a) for a in reference]
+        scale = float(torch.cat(profiles).median())
+        maxima = torch.stack([p.max() for p in profiles]) / scale
+        return Threshold(conformal_threshold(maxima, false_alarm), scale)
+
+
+RULES: dict[str, type[Rule]] = {}
+"""The rule registry: name → `Rule` subclass."""
+
+BUILTIN = ("mf", "stretch", "lambda_max")
+"""The rules whose statistics every round records, whichever rule decides."""
+
+
+register = registrar(RULES, "decision rule")
+
+
+@register("mf")
+class MagnificationFactor(Rule):
+    """The paper's rule: max MF = sqrt(det(G + εI)) along the curve > τ (eq. acqfct; the floor
+    ε of `geoal.geometry.metric.half_logdet`, as the geodesic's own MF samples)."""
+
+    curve_calibrated = False
+
+    def profile(self, a):
+        return torch.exp(half_logdet_of_jacobian(a.J, eps=METRIC_EPS))
+
+    def threshold(self, tau, reference, false_alarm):
+        return Threshold(tau)
+
+
+@register("stretch")
+class Stretch(Rule):
+    """‖J(c) ċ‖ / ‖ċ‖ along the curve: its speed under G per unit of latent speed."""
+
+    def profile(self, a):
+        return (a.J.double() @ a.tangents().unsqueeze(-1)).squeeze(-1).norm(dim=-1)
+
+
+@register("lambda_max")
+class LargestStretch(Rule):
+    """sqrt(λ_max(G)) at each point: the stretch of f in its most stretched direction."""
+
+    def profile(self, a):
+        J = a.J.double()
+        return torch.linalg.eigvalsh(J.transpose(1, 2) @ J)[..., -1].clamp(min=0).sqrt()
+
+
+def get_rule(spec: str | Mapping[str, object]) -> Rule:
+    """A rule from its config entry (``stream.decision``): a registry name or
+    ``module:ClassName``, alone or as ``{name: ..., <its parameters>}``.
+
+    Raises:
+        ConfigError: unknown name, not a `Rule`, or parameters its ``Params`` reject.
+    """
+    params = dict(spec) if isinstance(spec, Mapping) else {"name": spec}
+    name = str(params.pop("name", ""))
+    if ":" in name:
+        cls = import_object(name, "stream.decision", "a Rule subclass")
+        if not (isinstance(cls, type) and issubclass(cls, Rule)):
+            raise ConfigError(f"stream.decision: {name!r} is not a geoal.decision.Rule subclass")
+    elif name in RULES:
+        cls = RULES[name]
+    else:
+        raise ConfigError(f"stream.decision: unknown rule {name!r}; known: "
+                          f"{', '.join(sorted(RULES))} (or 'module:ClassName' for your own)")
+    try:
+        rule = cls(cls.Params.model_validate(params))
+    except ValidationError as err:
+        raise ConfigError(one_line(err, f"stream.decision: {name}")) from None
+    rule.name = rule.name or name
+    return rule
+
+
+@dataclass(frozen=True)
+class Decisions:
+    """A round's rules, each with its threshold under the round's model."""
+
+    rule: str
+    """The rule that decides (``stream.decision``)."""
+    rules: dict[str, Rule]
+    thresholds: dict[str, Threshold]
+
+    def ratios(self, a: Along) -> dict[str, float]:
+        """Every rule's statistic / threshold for one curve."""
+        return {n: r.statistic(a, self.thresholds[n]) / self.thresholds[n].value
+                for n, r in self.rules.items()}
+
+    def metrics(self) -> dict[str, float]:
+        """The thresholds and units of the curve-calibrated rules (``threshold_<rule>``,
+        ``scale_<rule>``)."""
+        out = {}
+        for n, r in self.rules.items():
+            if r.curve_calibrated:
+                out |= {f"threshold_{n}": self.thresholds[n].value,
+                        f"scale_{n}": self.thresholds[n].scale}
+        return out
+
+
+def calibrate(spec: str | Mapping[str, object], f: Map, latents: torch.Tensor, tau: float,
+              cfg: ReferenceConfig, seed: int) -> Decisions:
+    """The deciding rule ``spec`` and every built-in rule, calibrated under one model: f its
+    embedding, ``latents`` (N, d) its training latents, τ its `geoal.fit.Fit` threshold; the
+    reference curves drawn from ``seed``."""
+    deciding = get_rule(spec)
+    rules = {n: RULES[n]() for n in BUILTIN}
+    rules[deciding.name] = deciding
+    reference: list[Along] = []
+    if any(r.curve_calibrated for r in rules.values()):
+        curves = reference_curves(latents, cfg, torch.Generator().manual_seed(seed))
+        a = along(f, torch.cat(curves))
+        ends = np.cumsum([0] + [len(c) for c in curves])
+        reference = [Along(a.points[i:j], a.J[i:j]) for i, j in zip(ends[:-1], ends[1:], strict=True)]
+    thresholds = {n: r.threshold(tau, reference, cfg.false_alarm) for n, r in rules.items()}
+    return Decisions(deciding.name, rules, thresholds)

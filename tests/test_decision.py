@@ -1,0 +1,185 @@
+"""Stream decision rules against closed forms: a linear map's stretch, a decoder that
+cross-fades along one axis, a global rescale of the latent, and the conformal threshold's
+false-alarm rate on exchangeable curves."""
+
+from __future__ import annotations
+
+import math
+import sys
+
+import pytest
+import torch
+
+from geoal.config import ConfigError, ReferenceConfig
+from geoal.decision import (
+    RULES,
+    Along,
+    Rule,
+    along,
+    calibrate,
+    conformal_threshold,
+    get_rule,
+    reference_curves,
+)
+from geoal.geometry import GeodesicOptions, geodesic, resample, straight_line
+
+A = torch.tensor([[2.0, 0.5], [-1.0, 1.5], [0.3, -0.7]], dtype=torch.float64)
+
+
+def linear(z: torch.Tensor) -> torch.Tensor:
+    return z @ A.T
+
+
+def _line(direction, n: int = 33) -> torch.Tensor:
+    v = torch.as_tensor(direction, dtype=torch.float64)
+    return straight_line(-v, v, n)
+
+
+@pytest.mark.parametrize("direction", [(1.0, 0.0), (0.0, 1.0), (0.6, -0.8)])
+def test_linear_map_profiles_are_closed_form(direction):
+    """f(z) = A z: the stretch along direction v is ‖A v‖ / ‖v‖ at every point, λ_max is the
+    largest singular value of A, MF is sqrt(det AᵀA) (+ the floor ε, 1e-12)."""
+    a = along(linear, _line(direction))
+    v = torch.tensor(direction, dtype=torch.float64)
+    stretch = RULES["stretch"]().profile(a)
+    torch.testing.assert_close(stretch, torch.full((33,), float((A @ v).norm() / v.norm()),
+                                                   dtype=torch.float64), atol=1e-12, rtol=0)
+    top = float(torch.linalg.svdvals(A)[0])
+    torch.testing.assert_close(RULES["lambda_max"]().profile(a), torch.full((33,), top,
+                                                                             dtype=torch.float64))
+    mf = float(torch.det(A.T @ A).sqrt())
+    assert torch.allclose(RULES["mf"]().profile(a), torch.tensor(mf, dtype=torch.float64), rtol=1e-9)
+
+
+def crossfade(z: torch.Tensor, width: float = 0.05) -> torch.Tensor:
+    """Two images a, b (orthogonal, ‖b − a‖ = sqrt 2 · 3) cross-faded along z₁ over ``width``:
+    f(z) = a + s(z₁ / w)(b − a), s the logistic function. Rank one: G = s'² ‖b − a‖² / w² e₁e₁ᵀ."""
+    a = torch.zeros(8, dtype=z.dtype)
+    b = torch.zeros(8, dtype=z.dtype)
+    a[0], b[1] = 3.0, 3.0
+    return a + torch.sigmoid(z[:, :1] / width) * (b - a)
+
+
+def test_a_crossfade_is_seen_by_the_stretch_and_hidden_from_mf():
+    """Along z₁ through the fade the stretch peaks at ‖b − a‖ / (4w) (s'(0) = 1/4), and so
+    does sqrt λ_max; det G = 0, so MF is the floor sqrt(ε (λ + ε)) — the area measure misses a
+    one-directional stretch however steep."""
+    a = along(crossfade, _line((1.0, 0.0), 101))  # the midpoint is z = 0
+    peak = 3 * math.sqrt(2) / (4 * 0.05)
+    assert float(RULES["stretch"]().profile(a).max()) == pytest.approx(peak, rel=1e-9)
+    assert float(RULES["lambda_max"]().profile(a).max()) == pytest.approx(peak, rel=1e-9)
+    floor = math.sqrt(1e-12 * (peak**2 + 1e-12))
+    assert float(RULES["mf"]().profile(a).max()) == pytest.approx(floor, rel=1e-6)
+    across = along(crossfade, _line((0.0, 1.0), 101) + torch.tensor([0.5, 0.0], dtype=torch.float64))
+    assert float(RULES["stretch"]().profile(across).max()) < 1e-9  # nothing changes along z₂
+
+
+def _mlp(seed: int) -> torch.nn.Module:
+    torch.manual_seed(seed)
+    return torch.nn.Sequential(torch.nn.Linear(2, 16), torch.nn.Tanh(), torch.nn.Linear(16, 6)).double()
+
+
+def _two_clusters(n: int, seed: int) -> torch.Tensor:
+    g = torch.Generator().manual_seed(seed)
+    z = torch.randn(n, 2, generator=g, dtype=torch.float64) * 0.2
+    z[: n // 2, 0] += 2.0
+    return z
+
+
+def test_geoals_rules_do_not_move_with_a_global_rescale_of_the_latent():
+    """z' = s z, f'(z') = f(z' / s): the same model in other coordinates. MF moves by s⁻²;
+    stretch and λ_max, in units of their median over the reference curves and against a
+    threshold from those curves, stay the same to 1e-6."""
+    f, z = _mlp(0), _two_clusters(400, 1)
+    curve = straight_line(z[0], z[-1], 64)
+    ratios = {}
+    for s in (1.0, 7.3):
+        fs = lambda x, s=s: f(x / s)  # noqa: E731
+        dec = calibrate("stretch", fs, z * s, 1.0, ReferenceConfig(curves=50), seed=3)
+        ratios[s] = dec.ratios(along(fs, resample(curve * s, 256)))
+        ratios[s]["mf_raw"] = ratios[s]["mf"] * 1.0  # τ = 1 in both: MF itself
+    for rule in ("stretch", "lambda_max"):
+        assert ratios[7.3][rule] == pytest.approx(ratios[1.0][rule], rel=1e-6), rule
+    assert ratios[7.3]["mf_raw"] == pytest.approx(ratios[1.0]["mf_raw"] / 7.3**2, rel=1e-6)
+
+
+def test_reference_curves_stay_inside_the_data_and_repeat_under_a_seed():
+    """Two clusters 2 apart (σ 0.2): no reference curve crosses between them (the long edges
+    are dropped), each is spaced as asked, and the same seed draws the same curves."""
+    z = _two_clusters(600, 2)
+    cfg = ReferenceConfig(curves=60)
+    curves = reference_curves(z, cfg, torch.Generator().manual_seed(0))
+    assert len(curves) == 60
+    for c in curves:
+        assert bool(((c[:, 0] > 1.0).all()) or ((c[:, 0] < 1.0).all())), "a curve crossed the gap"
+    again = reference_curves(z, cfg, torch.Generator().manual_seed(0))
+    assert all(torch.equal(a, b) for a, b in zip(curves, again, strict=True))
+
+
+@pytest.mark.parametrize("false_alarm", [0.05, 0.2])
+def test_the_conformal_threshold_flags_its_share_of_exchangeable_curves(false_alarm):
+    """Reference and test curves drawn alike: straight unit segments in uniform random
+    directions under f(z) = A z, whose max stretch ‖A v‖ is a continuous statistic. Over 300
+    calibrations of n = 59 curves, each judging 40 fresh curves, the share flagged is within
+    3.5 standard deviations of its exact value 1 − k / (n + 1) ≤ a, k = ⌈(n + 1)(1 − a)⌉ (the
+    threshold's own Beta(n + 1 − k, k) spread included)."""
+    g = torch.Generator().manual_seed(0)
+    rule, n, m, trials = RULES["stretch"](), 59, 40, 300
+
+    def curves(count: int) -> list[Along]:  # J = A at every point of a linear map
+        angle = torch.rand(count, generator=g, dtype=torch.float64) * 2 * math.pi
+        return [Along(_line((math.cos(t), math.sin(t)), 5), A.expand(5, 3, 2))
+                for t in angle.tolist()]
+
+    flagged = 0
+    for _ in range(trials):
+        t = rule.threshold(1.0, curves(n), false_alarm)
+        flagged += sum(rule.statistic(a, t) > t.value for a in curves(m))
+    k = math.ceil((n + 1) * (1 - false_alarm))
+    p = 1 - k / (n + 1)
+    assert p <= false_alarm + 1e-12
+    var_p = p * (1 - p) / (n + 2)  # Beta(n + 1 − k, k)
+    sd = math.sqrt((p * (1 - p) / m + var_p * (1 - 1 / m)) / trials)
+    assert abs(flagged / (m * trials) - p) < 3.5 * sd, (flagged / (m * trials), p, sd)
+
+
+def test_conformal_threshold_order_statistic_and_too_few_curves():
+    x = torch.arange(1, 20, dtype=torch.float64)  # n = 19: k = ⌈20 · 0.95⌉ = 19
+    assert conformal_threshold(x, 0.05) == 19.0
+    assert conformal_threshold(x, 0.5) == 10.0
+    with pytest.raises(ValueError, match="at least 19 reference curves"):
+        conformal_threshold(x[:18], 0.05)
+
+
+def test_mf_rule_is_the_geodesics_own_max_mf_over_tau():
+    """The paper's rule reads the MF the geodesic reports: the same dense samples, the same
+    value, bit for bit."""
+    f, z = _mlp(4), _two_clusters(300, 5)
+    g = geodesic(f, z[0], z[-1], method="discrete", n_points=16)
+    dec = calibrate("mf", f, z, tau=0.37, cfg=ReferenceConfig(curves=20), seed=0)
+    ratio = dec.ratios(along(f, resample(g.points, GeodesicOptions().mf_points)))["mf"]
+    assert ratio == g.max_mf / 0.37
+    assert dec.rule == "mf" and set(dec.ratios(along(f, g.points))) == {"mf", "stretch", "lambda_max"}
+
+
+class Doubled(Rule):
+    """A user's rule: twice the stretch."""
+
+    class Params(Rule.Params):
+        factor: float = 2.0
+        """Multiplier."""
+
+    def profile(self, a):
+        return self.params.factor * RULES["stretch"]().profile(a)
+
+
+def test_rules_resolve_by_name_by_import_and_refuse_bad_entries(monkeypatch):
+    monkeypatch.setitem(sys.modules, "my_rules", sys.modules[__name__])
+    assert get_rule("stretch").name == "stretch"
+    mine = get_rule({"name": "my_rules:Doubled", "factor": 3.0})
+    assert mine.params.factor == 3.0 and mine.name == "my_rules:Doubled"
+    for spec, message in [("nope", "unknown rule 'nope'"),
+                          ({"name": "stretch", "alpha": 1}, "stretch"),
+                          ("my_rules:linear", "not a geoal.decision.Rule subclass")]:
+        with pytest.raises(ConfigError, match=message):
+            get_rule(spec)
