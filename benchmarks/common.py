@@ -78,6 +78,25 @@ def run_rounds(run_id: str, script: str):
     return cfg, RunStore(folder).table("rounds")
 
 
+def rule_of(cfg: dict) -> str:
+    """The rule that decided a stream run (``stream.decision``; ``mf`` before it existed)."""
+    spec = cfg.get("stream", {}).get("decision", "mf")
+    return spec if isinstance(spec, str) else str(spec["name"])
+
+
+def ratio_key(rounds, pair: str) -> str:
+    """The rounds-table column of the deciding rule's ratio for ``pair`` (``ratio_<pair>``),
+    or the paper's ``max_mf_over_tau_<pair>`` in a table that has none."""
+    return f"ratio_{pair}" if f"ratio_{pair}" in rounds else f"max_mf_over_tau_{pair}"
+
+
+def wall_seconds(run_id: str) -> float | None:
+    """The parent run's wall time in the MLflow store."""
+    from geoal import tracking
+
+    return tracking.run_seconds(settings.mlflow_tracking_uri(), run_id)
+
+
 def seed_table(rows: list[dict]) -> None:
     """Print per-seed rows (each with ``before ok`` and ``after ok``) and the counts."""
     import pandas as pd

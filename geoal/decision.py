@@ -53,8 +53,14 @@ class Along:
 
     points: torch.Tensor
     """(M, d) points along the curve, in order."""
+    y: torch.Tensor
+    """(M, D) f at the points: [μ, σ] for a `geoal.model.Embedding`."""
     J: torch.Tensor
     """(M, D, d) Jacobian of f at the points."""
+
+    def length(self) -> float:
+        """Latent (Euclidean) length of the polyline through the points."""
+        return float((self.points[1:] - self.points[:-1]).norm(dim=-1).sum())
 
     def tangents(self) -> torch.Tensor:
         """(M, d) unit tangents, float64: central differences, one-sided at the ends."""
@@ -66,10 +72,10 @@ class Along:
 
 
 def along(f: Map, points: torch.Tensor, chunk: int = 2048) -> Along:
-    """f's Jacobian at ``points`` (M, d), in chunks (`geoal.geometry.value_and_jacobian`)."""
+    """f and its Jacobian at ``points`` (M, d), in chunks (`geoal.geometry.value_and_jacobian`)."""
     with torch.no_grad():
-        J = torch.cat([value_and_jacobian(f, part)[1] for part in points.split(chunk)])
-    return Along(points, J)
+        parts = [value_and_jacobian(f, part) for part in points.split(chunk)]
+    return Along(points, torch.cat([y for y, _ in parts]), torch.cat([J for _, J in parts]))
 
 
 def conformal_threshold(maxima: torch.Tensor, false_alarm: float) -> float:
@@ -134,9 +140,28 @@ class Threshold:
     """What a rule compares a curve with under one model."""
 
     value: float
-    """The threshold on the curve's statistic (for ``mf``: τ)."""
+    """The threshold on the curve's statistic over all reference curves (for ``mf``: τ)."""
     scale: float = 1.0
     """The profile's unit: its median over the reference curves (1 for ``mf``)."""
+    maxima: tuple[float, ...] = ()
+    """The reference curves' maxima, in units of ``scale`` (empty for ``mf``)."""
+    lengths: tuple[float, ...] = ()
+    """The reference curves' latent lengths, in the order of ``maxima``."""
+    false_alarm: float = 0.05
+    """The false-alarm rate the conformal threshold is set at."""
+
+    def at(self, length: float) -> float:
+        """The threshold for a curve of latent length ``length``: the conformal order statistic
+        of the reference curves at least as long (the maximum of a longer curve is larger),
+        or of the 2 / false_alarm longest when fewer are (``value`` for ``mf``)."""
+        if not self.maxima:
+            return self.value
+        lengths, maxima = torch.tensor(self.lengths), torch.tensor(self.maxima)
+        longer = maxima[lengths >= length]
+        least = math.ceil(2 / self.false_alarm)
+        if len(longer) < least:
+            longer = maxima[torch.argsort(lengths, descending=True, stable=True)[:least]]
+        return conformal_threshold(longer, self.false_alarm)
 
 
 class Rule(ABC):
@@ -164,19 +189,24 @@ class Rule(ABC):
         """The curve's maximum profile in the threshold's units."""
         return float(self.profile(a).max()) / t.scale
 
+    def ratio(self, a: Along, t: Threshold) -> float:
+        """statistic / threshold for the curve (its length's threshold, `Threshold.at`)."""
+        return self.statistic(a, t) / t.at(a.length())
+
     def threshold(self, tau: float, reference: Sequence[Along], false_alarm: float) -> Threshold:
         """The threshold under one model: the profile's median over ``reference`` as its unit,
         the conformal order statistic of the reference curves' maxima as its value."""
         profiles = [self.profile(a) for a in reference]
         scale = float(torch.cat(profiles).median())
         maxima = torch.stack([p.max() for p in profiles]) / scale
-        return Threshold(conformal_threshold(maxima, false_alarm), scale)
+        return Threshold(conformal_threshold(maxima, false_alarm), scale, tuple(maxima.tolist()),
+                         tuple(a.length() for a in reference), false_alarm)
 
 
 RULES: dict[str, type[Rule]] = {}
 """The rule registry: name → `Rule` subclass."""
 
-BUILTIN = ("mf", "stretch", "lambda_max")
+BUILTIN = ("mf", "stretch", "lambda_max", "uncertainty")
 """The rules whose statistics every round records, whichever rule decides."""
 
 
@@ -212,6 +242,17 @@ class LargestStretch(Rule):
     def profile(self, a):
         J = a.J.double()
         return torch.linalg.eigvalsh(J.transpose(1, 2) @ J)[..., -1].clamp(min=0).sqrt()
+
+
+@register("uncertainty")
+class Uncertainty(Rule):
+    """The decoder's RMS standard deviation sqrt(mean_d σ_d(c)²) at each point, for an
+    embedding [μ, σ]: the data uncertainty alone, a function of the point and not of the
+    latent's coordinates."""
+
+    def profile(self, a):
+        std = a.y[:, a.y.shape[1] // 2:].double()  # (M, D) the σ half of [μ, σ]
+        return std.pow(2).mean(-1).sqrt()
 
 
 def get_rule(spec: str | Mapping[str, object]) -> Rule:
@@ -251,8 +292,7 @@ class Decisions:
 
     def ratios(self, a: Along) -> dict[str, float]:
         """Every rule's statistic / threshold for one curve."""
-        return {n: r.statistic(a, self.thresholds[n]) / self.thresholds[n].value
-                for n, r in self.rules.items()}
+        return {n: r.ratio(a, self.thresholds[n]) for n, r in self.rules.items()}
 
     def metrics(self) -> dict[str, float]:
         """The thresholds and units of the curve-calibrated rules (``threshold_<rule>``,
@@ -278,6 +318,7 @@ def calibrate(spec: str | Mapping[str, object], f: Map, latents: torch.Tensor, t
         curves = reference_curves(latents, cfg, torch.Generator().manual_seed(seed))
         a = along(f, torch.cat(curves))
         ends = np.cumsum([0] + [len(c) for c in curves])
-        reference = [Along(a.points[i:j], a.J[i:j]) for i, j in zip(ends[:-1], ends[1:], strict=True)]
+        reference = [Along(a.points[i:j], a.y[i:j], a.J[i:j])
+                     for i, j in zip(ends[:-1], ends[1:], strict=True)]
     thresholds = {n: r.threshold(tau, reference, cfg.false_alarm) for n, r in rules.items()}
     return Decisions(deciding.name, rules, thresholds)

@@ -173,6 +173,17 @@ def run_config(uri: str, run_id: str) -> dict | None:
         return None
 
 
+def run_seconds(uri: str, run_id: str) -> float | None:
+    """Wall time of a finished run (end − start), None while it runs or if there is none."""
+    try:
+        info = client(uri).get_run(run_id).info
+    except MlflowException as err:
+        if _unreachable(err):
+            raise
+        return None
+    return None if info.end_time is None else (info.end_time - info.start_time) / 1000
+
+
 def artifact_root(uri: str) -> str | None:
     """Artifact root for new experiments: beside a sqlite store (``<db folder>/artifacts``);
     None (the server's choice) for other stores."""

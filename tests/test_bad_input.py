@@ -100,13 +100,17 @@ def test_bad_input_fails_cleanly(store, capsys, case):
     assert not settings.OUTPUTS_DIR.exists()
 
 
-def test_a_stream_flow_rejects_a_latent_dimension_or_runner_it_cannot_use(store, capsys):
+def test_a_stream_flow_rejects_a_dimension_runner_or_rule_it_cannot_use(store, capsys):
     tmp_path, tracker = store
     before = _snapshot(tmp_path, tracker)
     _fails(capsys, ["run", "configs/pendulum-quick.yaml", "--set", "model.z_dim=3"],
            "model.z_dim: the pendulum flow draws a 2-D latent map")
     _fails(capsys, ["run", "configs/panda-quick.yaml", "--runner", "dask"],
            "runner.kind: the panda flow is one loop")
+    _fails(capsys, ["run", "configs/pendulum-quick.yaml", "--set", "stream.decision=bogus"],
+           "stream.decision: unknown rule 'bogus'; known: lambda_max, mf, stretch")
+    _fails(capsys, ["run", "configs/pendulum-quick.yaml", "--set", "stream.reference.curves=5"],
+           "stream.reference.curves")
     assert _snapshot(tmp_path, tracker) == before
 
 

@@ -12,6 +12,7 @@ import torch
 
 from geoal.config import ConfigError, ReferenceConfig
 from geoal.decision import (
+    BUILTIN,
     RULES,
     Along,
     Rule,
@@ -128,7 +129,7 @@ def test_the_conformal_threshold_flags_its_share_of_exchangeable_curves(false_al
 
     def curves(count: int) -> list[Along]:  # J = A at every point of a linear map
         angle = torch.rand(count, generator=g, dtype=torch.float64) * 2 * math.pi
-        return [Along(_line((math.cos(t), math.sin(t)), 5), A.expand(5, 3, 2))
+        return [Along(p := _line((math.cos(t), math.sin(t)), 5), linear(p), A.expand(5, 3, 2))
                 for t in angle.tolist()]
 
     flagged = 0
@@ -159,7 +160,7 @@ def test_mf_rule_is_the_geodesics_own_max_mf_over_tau():
     dec = calibrate("mf", f, z, tau=0.37, cfg=ReferenceConfig(curves=20), seed=0)
     ratio = dec.ratios(along(f, resample(g.points, GeodesicOptions().mf_points)))["mf"]
     assert ratio == g.max_mf / 0.37
-    assert dec.rule == "mf" and set(dec.ratios(along(f, g.points))) == {"mf", "stretch", "lambda_max"}
+    assert dec.rule == "mf" and set(dec.ratios(along(f, g.points))) == set(BUILTIN)
 
 
 class Doubled(Rule):

@@ -183,7 +183,7 @@ def test_decide_repeats_the_runs_own_decisions_and_refuses_bad_input(pendulum_ru
     last = rows[rows["round"] == rows["round"].max()].set_index("pair")
 
     def printed(out: str, pair: str) -> None:
-        for rule in ("mf", "stretch", "lambda_max"):
+        for rule in ("mf", "stretch", "lambda_max", "uncertainty"):
             logged = last.loc[pair, "max_mf_over_tau" if rule == "mf" else f"ratio_{rule}"]
             line = next(ln for ln in out.splitlines() if ln.split()[:1] == [rule])
             assert f"{logged:.3g}" == line.split()[1], (line, logged)
