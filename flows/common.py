@@ -18,7 +18,7 @@ from prefect import task
 from prefect.cache_policies import NO_CACHE
 from prefect.task_runners import TaskRunner, ThreadPoolTaskRunner
 
-from geoal import machine, report, runs, settings, stop
+from geoal import machine, report, runs, settings, stop, tracking
 from geoal.config import ExperimentConfig
 from geoal.errors import GeoalError, RunError
 from geoal.experiments import experiment
@@ -124,9 +124,10 @@ def open_run(cfg: ExperimentConfig, flow_name: str, uri: str | None, outputs: st
         if run is None:
             config = cfg.model_dump(mode="json")
             parent = tracker.start_parent(f"{cfg.name}-{cfg.digest()}", config,
-                                          tags={"config_digest": cfg.digest(), "run_key": key,
-                                                "compare_digest": cfg.compare_digest(),
-                                                "seeds": " ".join(map(str, cfg.acquisition.seeds)),
+                                          tags={tracking.CONFIG_DIGEST: cfg.digest(),
+                                                tracking.RUN_KEY: key,
+                                                tracking.COMPARE_DIGEST: cfg.compare_digest(),
+                                                tracking.SEEDS: " ".join(map(str, cfg.acquisition.seeds)),
                                                 "flow": flow_name, "experiment": cfg.data.kind,
                                                 **ran})
             ids = {name: tracker.start_child(parent, name, {**tags, **ran})
@@ -160,13 +161,13 @@ def _tag_flow_run(tracker: Tracker, parent_id: str) -> None:
 
     if not flow_run.id:
         return
-    earlier = tracker.tags(parent_id).get("prefect.flow_run_id")
+    earlier = tracker.tags(parent_id).get(tracking.FLOW_RUN)
     if earlier and earlier != flow_run.id:  # a flow run killed while it waited for a person
         from flows.human import retire
 
         retire(earlier, flow_run.id)
-    tracker.set_tags(parent_id, {"prefect.flow_run_id": flow_run.id,
-                                 "prefect.api_url": os.environ.get("PREFECT_API_URL", "")})
+    tracker.set_tags(parent_id, {tracking.FLOW_RUN: flow_run.id,
+                                 tracking.PREFECT_API: os.environ.get("PREFECT_API_URL", "")})
 
 
 def repeat_of(cfg: ExperimentConfig, uri: str | None, outputs: str | None) -> RunResult | None:

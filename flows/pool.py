@@ -49,7 +49,7 @@ from geoal.experiments import experiment
 from geoal.model import load_model
 from geoal.pool import Lane, fit_round, lanes, run_lane, training_set
 from geoal.runs import OtherVersion
-from geoal.store import RunStore, contained, write_csv, write_text
+from geoal.store import ACQUIRED, ROUNDS, RunStore, contained, round_name, write_csv, write_text
 from geoal.tracking import Tracker
 
 log = logging.getLogger("geoal.flows.pool")
@@ -105,7 +105,7 @@ def lane_task(config: ExperimentConfig, lane: Lane, round0: str, folder: str, da
         tracker.log_curves(run_id, rounds, report.ERROR)  # for `geoal compare`, one query
         for name in ("acquired.csv", "rounds.csv"):
             tracker.log_file(run_id, Path(folder) / name)
-        final, _ = load_model(Path(folder) / f"round-{cfg.acquisition.rounds}" / "model.pt")
+        final, _ = load_model(Path(folder) / round_name(cfg.acquisition.rounds) / "model.pt")
         tracker.log_model(run_id, final, FINAL_MODEL, dataset.test[:5], step=cfg.acquisition.rounds)
     except BaseException as exc:
         tracker.end(run_id, end_status(exc))
@@ -122,8 +122,8 @@ def comparison(config: ExperimentConfig, folder: str, uri: str, parent: str,
     task thread's training 3–4× (two OpenMP teams on the same cores; measured)."""
     cfg, out, tracker = setup(config), Path(folder), Tracker(config.name, uri)
     stores = [RunStore(f) for f in lane_folders]
-    rounds = pd.concat([s.table("rounds") for s in stores], ignore_index=True)
-    acquired = pd.concat([s.table("acquired") for s in stores], ignore_index=True)
+    rounds = pd.concat([s.table(ROUNDS) for s in stores], ignore_index=True)
+    acquired = pd.concat([s.table(ACQUIRED) for s in stores], ignore_index=True)
     table = report.comparison(rounds)
     tables = {"rounds.csv": rounds, "lanes.csv": report.lane_summary(rounds),
               "comparison.csv": table, "pairwise.csv": report.pairwise(rounds),
@@ -187,7 +187,7 @@ def pool_active_learning(config: ExperimentConfig, uri: str | None = None,
         summarize(tracker, run, cfg, headline, table[[c for c in report.SUMMARY if c in table]])
         registered = ""
         if register_as:
-            best = best_lane(RunStore(out).table("rounds"))  # every lane's, the comparison's
+            best = best_lane(RunStore(out).table(ROUNDS))  # every lane's, the comparison's
             registered = register(tracker, tracker.logged_model(run.children[best], FINAL_MODEL),
                                   register_as)
     log.info("%s: %s", cfg.name, headline)

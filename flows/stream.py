@@ -5,7 +5,8 @@ for every stream experiment (pendulum, Panda, or a plugin's).
     → a demonstration of every pair whose MF exceeds τ → retrain → … (`geoal.stream`)
 
 One MLflow parent run per flow run; its metrics are logged at step = round (`geoal.stream`'s
-rounds.csv columns: the fit's, max_mf_over_tau_<pair>, the oracle's figures per pair,
+rounds.csv columns: the fit's, the rules' thresholds, ratio_<pair> (the deciding rule's),
+max_mf_over_tau_<pair> and ratio_<rule>_<pair> (every rule's), the oracle's figures per pair,
 n_demonstrations, n_exceeding, the experiment's extras); each round's figures under
 ``round-<r>/``, the run's figures and files at the end. Files: ``outputs/<name>/<parent run id>/``.
 """
@@ -41,18 +42,19 @@ from geoal.config import ExperimentConfig
 from geoal.experiments import experiment
 from geoal.oracle import HumanOracle, Oracle
 from geoal.runs import OtherVersion
-from geoal.store import RunStore
+from geoal.store import DEMOS, ROUNDS, TRAJECTORIES, RunStore, round_name
 from geoal.stream import StreamRound, run_stream
 from geoal.tracking import Tracker
 
 log = logging.getLogger("geoal.flows.stream")
 
-COLUMNS = ("round", "pair", "max_mf_over_tau", "exceeds")
-"""The trajectories' columns the command line prints first (the oracle's figures follow)."""
+COLUMNS = ("round", "pair", "rule", "ratio", "exceeds", "max_mf_over_tau")
+"""The trajectories' columns the command line prints first (the other rules' ratios and the
+oracle's figures follow)."""
 _INTERNAL = ("max_mf", "length", "mf_spacing", "geodesic_seconds")
 def model_name(r: int) -> str:
     """The MLflow model of round r's fit on the parent run."""
-    return f"round-{r}"
+    return round_name(r)
 
 
 def oracle_of(cfg: ExperimentConfig, world: Oracle) -> Oracle:
@@ -76,17 +78,17 @@ def stream_task(config: ExperimentConfig, folder: str, uri: str, run_id: str, da
         tracker.log_metrics(run_id, record.metrics(), step=record.round)
         logged.add(record.round)
         publish(tracker, run_id, exp.round_figures(record), store.round_dir(record.round),
-                f"round-{record.round}")
+                round_name(record.round))
         tracker.log_model(run_id, record.fit.model, model_name(record.round), x0[:5],
                           step=record.round)
 
     run_stream(cfg, x0, oracle_of(cfg, exp.oracle), store, cfg.seed, on_round, exp.round_metrics)
-    rounds = store.table("rounds")
+    rounds = store.table(ROUNDS)
     backfill(tracker, run_id, rounds, logged)
     for name in ("rounds.csv", "trajectories.csv", "demos.npz"):
         if (store.folder / name).exists():
             tracker.log_file(run_id, store.folder / name)
-    if (demos := store.arrays("demos")) is not None:
+    if (demos := store.arrays(DEMOS)) is not None:
         tracker.log_datasets(run_id, {"demonstrations": demos["observations"]},
                              (store.folder / "demos.npz").absolute().as_uri(),
                              {"demonstrations": "training"})
@@ -126,7 +128,7 @@ def stream_active_learning(config: ExperimentConfig, uri: str | None = None,
         data = data_task.submit(cfg, str(run.path), tracker.uri, [run.parent_run_id])
         folder = RunStore(stream_task.submit(cfg, str(run.path), tracker.uri,
                                              run.parent_run_id, data).result())
-        rounds, trajectories = folder.table("rounds"), folder.table("trajectories")
+        rounds, trajectories = folder.table(ROUNDS), folder.table(TRAJECTORIES)
         headline = report.stream_headline(rounds, cfg.stream.rounds)
         summarize(tracker, run, cfg, headline, report.stream_table(rounds, trajectories))
         registered = ""
@@ -134,11 +136,11 @@ def stream_active_learning(config: ExperimentConfig, uri: str | None = None,
             last = int(rounds["round"].max())
             registered = register(tracker, tracker.logged_model(run.parent_run_id, model_name(last)),
                                   register_as)
-    tables = {"rounds": rounds.to_dict(orient="records"),
-              "trajectories": trajectories.to_dict(orient="records")}
-    extra = [c for c in (tables["trajectories"][0] if tables["trajectories"] else {})
+    tables = {ROUNDS: rounds.to_dict(orient="records"),
+              TRAJECTORIES: trajectories.to_dict(orient="records")}
+    extra = [c for c in (tables[TRAJECTORIES][0] if tables[TRAJECTORIES] else {})
              if c not in (*COLUMNS, *_INTERNAL)]
     log.info("%s: %s", cfg.name, headline)
     return RunResult(run.parent_run_id, tracker.experiment_id, str(run.path), run.resumed,
-                     tables, "trajectories", (*COLUMNS, *extra), headline, registered)
+                     tables, TRAJECTORIES, (*COLUMNS, *extra), headline, registered)
 

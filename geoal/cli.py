@@ -265,18 +265,18 @@ def _flow_run_of(run_id: str) -> tuple[str, str]:
     flow run id given directly."""
     if "-" in run_id:  # a Prefect flow run id (a UUID); MLflow run ids are 32 hex digits
         return run_id, os.environ.get("PREFECT_API_URL") or prefect_api.DEFAULT_PREFECT_API
-    from geoal.tracking import run_tags
+    from geoal.tracking import FLOW_RUN, PREFECT_API, run_tags
 
     uri = settings.mlflow_tracking_uri()
     check_store(uri)
     if (tags := run_tags(uri, run_id)) is None:
         raise ConfigError(f"demonstrate: no MLflow run {run_id} in {uri}; give the parent run id "
                           "`geoal run` printed (or the Prefect flow run id)")
-    if "prefect.flow_run_id" not in tags:
-        raise ConfigError(f"demonstrate: run {run_id} has no Prefect flow run (tag "
-                          "prefect.flow_run_id); give the parent run id of a stream run")
-    return tags["prefect.flow_run_id"], (os.environ.get("PREFECT_API_URL")
-                                         or tags.get("prefect.api_url") or prefect_api.DEFAULT_PREFECT_API)
+    if FLOW_RUN not in tags:
+        raise ConfigError(f"demonstrate: run {run_id} has no Prefect flow run (tag {FLOW_RUN}); "
+                          "give the parent run id of a stream run")
+    return tags[FLOW_RUN], (os.environ.get("PREFECT_API_URL") or tags.get(PREFECT_API)
+                            or prefect_api.DEFAULT_PREFECT_API)
 
 
 def _demonstrate(args: argparse.Namespace) -> int:

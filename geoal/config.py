@@ -326,7 +326,8 @@ class StreamConfig(Strict):
     """Trajectories join consecutive anchors and the last to the first (A1→A2, …, An→A1)."""
     rounds: PositiveInt = 3
     """Most retrainings: round 0 trains on the data set, each later round adds the requested
-    demonstrations and retrains; the loop stops early when no trajectory exceeds τ."""
+    demonstrations and retrains; the loop stops early when no trajectory exceeds (under
+    ``decision``)."""
     demo_frames: PositiveInt = 100
     """Frames of one requested demonstration (the movement between the pair's anchors)."""
     demos_per_request: PositiveInt = 1

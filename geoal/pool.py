@@ -43,7 +43,7 @@ from geoal.errors import CheckpointError, ConfigError
 from geoal.fit import Fit, check_centres, fit
 from geoal.model import IWAE
 from geoal.seeding import derive_seed
-from geoal.store import RunStore
+from geoal.store import ACQUIRED, ROUNDS, RunStore
 
 log = logging.getLogger(__name__)
 
@@ -182,7 +182,7 @@ class LaneState:
         Raises:
             CheckpointError: the files belong to another lane or are inconsistent.
         """
-        done, got = store.table("rounds"), store.table("acquired")
+        done, got = store.table(ROUNDS), store.table(ACQUIRED)
         _check_lane(store, done, got, lane, cfg.acquisition.k, cfg.acquisition.rounds)
         start = len(done)
         acquired = tuple(got[got["round"] < start]["pool_index"]) if len(got) else ()
@@ -208,10 +208,10 @@ def lane_round(cfg: ExperimentConfig, dataset: Dataset, strategy: Strategy, lane
     if r < acq.rounds and not idx:
         gen = torch.Generator().manual_seed(derive_seed(lane.seed, "acquire", strategy.name, r))
         picks, scores = acquire(strategy, current.model, dataset, acquired, acq.k, gen)
-        store.append("acquired", provenance(dataset, picks, scores, r, lane))
+        store.append(ACQUIRED, provenance(dataset, picks, scores, r, lane))
         idx = picks.tolist()
     metrics = {**current.metrics, "round_seconds": time.perf_counter() - t0}
-    store.append("rounds", pd.DataFrame([{"round": r, "strategy": lane.strategy, "seed": lane.seed,
+    store.append(ROUNDS, pd.DataFrame([{"round": r, "strategy": lane.strategy, "seed": lane.seed,
                                           **metrics}]))
     log.info("  %-12s seed %d round %d/%d: test error %.4g, τ %.3g, α %.3g, n_train %d",
              lane.strategy, lane.seed, r, acq.rounds, metrics["test_recon_error"], metrics["tau"],
@@ -244,7 +244,7 @@ def run_lane(cfg: ExperimentConfig, dataset: Dataset, strategy: Strategy, lane: 
         if on_round is not None:
             on_round(state.round, metrics)
         state = next_state
-    return store.table("rounds")
+    return store.table(ROUNDS)
 
 
 def _check_lane(store: RunStore, done: pd.DataFrame, got: pd.DataFrame, lane: Lane, k: int,

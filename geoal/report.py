@@ -140,9 +140,9 @@ def stream_headline(rounds: pd.DataFrame, limit: int) -> str:
     last = rounds.sort_values("round").iloc[-1]
     n = int(last["n_demonstrations"])
     if int(last["n_exceeding"]) == 0:
-        return f"no trajectory exceeds τ after round {int(last['round'])} ({n} demonstrations)"
-    return (f"round limit {limit} reached with {int(last['n_exceeding'])} trajectories above τ "
-            f"({n} demonstrations)")
+        return f"no trajectory exceeds after round {int(last['round'])} ({n} demonstrations)"
+    return (f"round limit {limit} reached with {int(last['n_exceeding'])} trajectories above "
+            f"their threshold ({n} demonstrations)")
 
 
 IGNORED_SETTINGS = ("acquisition.seeds", "runner.", "train.progress_bar")
@@ -168,10 +168,16 @@ def config_groups(rounds: pd.DataFrame, params: dict[str, dict[str, str]]
 
 
 def stream_table(rounds: pd.DataFrame, trajectories: pd.DataFrame) -> pd.DataFrame:
-    """A stream run per round: τ, each pair's max MF / τ, the demonstrations so far and what
-    the round requested (rounds.csv and trajectories.csv of `geoal.stream`)."""
+    """A stream run per round: τ, each pair's max MF / τ and, under another deciding rule, its
+    ratio, the demonstrations so far and what the round requested (rounds.csv and
+    trajectories.csv of `geoal.stream`)."""
     wide = trajectories.pivot(index="round", columns="pair", values="max_mf_over_tau")
     wide.columns = [f"{p} MF/τ" for p in wide.columns]
+    rules = set(trajectories["rule"]) if "rule" in trajectories else {"mf"}
+    if rules != {"mf"}:
+        ratio = trajectories.pivot(index="round", columns="pair", values="ratio")
+        ratio.columns = [f"{p} {'/'.join(sorted(rules))}" for p in ratio.columns]
+        wide = wide.join(ratio)
     cols = ["round", "tau", "n_demonstrations", "requested"]
     return rounds[[c for c in cols if c in rounds]].merge(wide.reset_index(), on="round")
 

@@ -34,6 +34,20 @@ __all__ = ["DATA", "RunStore", "atomic_write", "contained", "save_figures", "wri
 
 
 DATA = "data"
+"""data.npz: a run's own data (pool: train/test/pool; stream: initial, anchors)."""
+ROUNDS = "rounds"
+"""rounds.csv: one row per finished round (a pool lane's, a stream run's)."""
+ACQUIRED = "acquired"
+"""acquired.csv: a pool lane's picks with their provenance."""
+TRAJECTORIES = "trajectories"
+"""trajectories.csv (one row per round and pair), and round-<r>/trajectories.npz (the curves)."""
+DEMOS = "demos"
+"""demos.npz: every demonstration a stream run recorded."""
+
+
+def round_name(r: int) -> str:
+    """``round-<r>``: round r's folder in a run, and its MLflow artifact path and model name."""
+    return f"round-{r}"
 """The run's data: ``<run folder>/data.npz`` (`geoal.experiments.Experiment.run_arrays`),
 written once by the flow's data task, read by every other task and by `geoal decide`."""
 
@@ -136,13 +150,13 @@ class RunStore:
 
     def round_dir(self, r: int) -> Path:
         """``round-<r>/`` (created)."""
-        path = self.folder / f"round-{r}"
+        path = self.folder / round_name(r)
         path.mkdir(exist_ok=True)
         return path
 
     def has_fit(self, r: int) -> bool:
         """Whether round r's fit was saved completely (delete its model.pt to retrain it)."""
-        path = self.folder / f"round-{r}"
+        path = self.folder / round_name(r)
         return (path / "metrics.json").is_file() and (path / "model.pt").is_file()
 
     def fitted_rounds(self) -> list[int]:
@@ -184,7 +198,7 @@ class RunStore:
         Raises:
             CheckpointError: a missing or corrupt model or metrics file.
         """
-        folder = self.folder / f"round-{r}"
+        folder = self.folder / round_name(r)
         model, _ = load_model(folder / "model.pt")
         try:
             metrics = json.loads((folder / "metrics.json").read_text())

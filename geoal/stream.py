@@ -55,7 +55,7 @@ from geoal.geometry import (
 )
 from geoal.oracle import Demonstration, Oracle
 from geoal.seeding import derive_seed
-from geoal.store import DATA, RunStore, write_npz
+from geoal.store import DATA, DEMOS, ROUNDS, TRAJECTORIES, RunStore, write_npz
 
 log = logging.getLogger(__name__)
 
@@ -282,10 +282,10 @@ class StreamState:
         Raises:
             CheckpointError: a file is unreadable.
         """
-        done, rows, stored = store.table("rounds"), store.table("trajectories"), store.arrays("demos")
+        done, rows, stored = store.table(ROUNDS), store.table(TRAJECTORIES), store.arrays(DEMOS)
         start = len(done)
         if len(rows) and (rows["round"] >= start).any():
-            store.write("trajectories", rows[rows["round"] < start])
+            store.write(TRAJECTORIES, rows[rows["round"] < start])
         stopped = start > cfg.rounds or (start > 0 and not requested_pairs(done)[-1])
         return cls(start, recorded(stored), stopped)
 
@@ -317,7 +317,7 @@ def round_fit(x0: np.ndarray, store: RunStore, r: int) -> Fit:
     if not store.has_fit(r):
         raise CheckpointError(f"{store.folder}: round {r} has no trained model (round-{r}/model.pt "
                               "and metrics.json)")
-    shown = [d.demo.observations for d in recorded(store.arrays("demos")) if d.round < r]
+    shown = [d.demo.observations for d in recorded(store.arrays(DEMOS)) if d.round < r]
     return store.load_fit(r, torch.as_tensor(np.concatenate([x0, *shown]), dtype=torch.float32))
 
 
@@ -409,7 +409,7 @@ def _save_demos(store: RunStore, demos: Sequence[Recorded]) -> None:
     width = max(s.shape[1] for s in states)  # a person's file may give no states: NaN columns
     states = [np.pad(s.astype(np.float64), ((0, 0), (0, width - s.shape[1])), constant_values=np.nan)
               for s in states]
-    store.save_arrays("demos", {
+    store.save_arrays(DEMOS, {
         "observations": np.concatenate([d.demo.observations.astype(np.float32) for d in demos]),
         "states": np.concatenate(states),
         "round": np.repeat([d.round for d in demos], n), "pair": np.repeat([d.pair for d in demos], n),
@@ -451,9 +451,10 @@ def stream_round(cfg: ExperimentConfig, x0: np.ndarray, oracle: Oracle, store: R
                          tuple(new))
     if round_metrics is not None:
         record.extra = round_metrics(record)
-    write_npz(store.round_dir(r) / "trajectories.npz", {k: v for t in trajs for k, v in t.arrays().items()})
-    store.append("trajectories", [{"round": r, **t.row()} for t in trajs])
-    store.append("rounds", [{"round": r, **record.metrics(),
+    write_npz(store.round_dir(r) / f"{TRAJECTORIES}.npz",
+              {k: v for t in trajs for k, v in t.arrays().items()})
+    store.append(TRAJECTORIES, [{"round": r, **t.row()} for t in trajs])
+    store.append(ROUNDS, [{"round": r, **record.metrics(),
                              "requested": " ".join(p.name for p in record.requested)}])
     log.info("round %d (%s): %s; τ %.3g; %s", r, decisions.rule,
              ", ".join(f"{t.name} {t.ratio:.2f}" for t in trajs), fitted.tau,

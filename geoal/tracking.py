@@ -42,6 +42,22 @@ T = TypeVar("T")
 _RETRIES = 8
 CURVES = "geoal.curves"
 """The tag holding a lane's error curves as JSON (`Tracker.log_curves`)."""
+ROLE = "geoal.role"
+"""The run tag telling a flow's parent run (``parent``) from its children (``lane``, …)."""
+PARENT_RUN = "mlflow.parentRunId"
+"""The tag MLflow nests a child run under its parent by."""
+CONFIG_DIGEST = "config_digest"
+"""The parent run's `geoal.config.ExperimentConfig.digest`."""
+COMPARE_DIGEST = "compare_digest"
+"""The parent run's `geoal.config.ExperimentConfig.compare_digest` (`geoal compare` pools by it)."""
+RUN_KEY = "run_key"
+"""The parent run's key (`geoal.runs`): config digest, data and version."""
+SEEDS = "seeds"
+"""The seeds a parent run ran, space-separated."""
+FLOW_RUN = "prefect.flow_run_id"
+"""The Prefect flow run a parent run belongs to."""
+PREFECT_API = "prefect.api_url"
+"""The Prefect API that flow run was made on (empty: the command's own)."""
 SEARCH_PAGE = 5000
 """Runs per search page (MLflow allows up to 50 000)."""
 MAX_TAG_VAL_LENGTH = 8000
@@ -53,6 +69,11 @@ DESCRIPTION = "mlflow.note.content"
 """The run tag the UI renders as the run's description (markdown)."""
 UI_PORT = 5000
 """Port of `geoal ui` (the MLflow UI on the project's store)."""
+
+
+def _finished(role: str) -> str:
+    """The search filter of the finished runs of one role (``parent``, ``lane``, …)."""
+    return f"tags.`{ROLE}` = '{role}' and attributes.status = 'FINISHED'"
 
 
 class _Chosen(logging.Filter):
@@ -252,7 +273,7 @@ class Tracker:
     def start_parent(self, run_name: str, config: Mapping, tags: Mapping[str, str] = ()) -> str:
         """A parent run holding the resolved config as params and as ``config.yaml``."""
         run = self.client.create_run(self.experiment_id, run_name=run_name,
-                                     tags={"geoal.role": "parent", **dict(tags)})
+                                     tags={ROLE: "parent", **dict(tags)})
         run_id = run.info.run_id
         params = [Param(k, str(v)[:6000]) for k, v in flatten(config).items()]
         for i in range(0, len(params), 100):  # log_batch takes at most 100 params per call
@@ -267,7 +288,7 @@ class Tracker:
         """A child run of ``parent_id`` named ``name``, tagged ``geoal.role`` = ``role``."""
         run = self.client.create_run(
             self.experiment_id, run_name=name,
-            tags={"mlflow.parentRunId": parent_id, "geoal.role": role,
+            tags={PARENT_RUN: parent_id, ROLE: role,
                   **{k: str(v) for k, v in dict(tags).items()}},
         )
         return run.info.run_id
@@ -467,15 +488,15 @@ class Tracker:
         Empty when there is none. Two searches (parents, children) when the children carry
         their `CURVES` tag (`log_curves`)."""
         parents = {p.info.run_id: p for p in self._search(
-            "tags.`geoal.role` = 'parent' and attributes.status = 'FINISHED'")}
+            _finished("parent"))}
         records = []  # one per (lane, round); a key a lane lacks becomes NaN
-        for child in self._search(f"tags.`geoal.role` = '{role}' and attributes.status = 'FINISHED'"):
-            parent = parents.get(child.data.tags.get("mlflow.parentRunId", ""))
+        for child in self._search(_finished(role)):
+            parent = parents.get(child.data.tags.get(PARENT_RUN, ""))
             if parent is None:
                 continue
-            digest = parent.data.tags.get("config_digest", "")
-            head = {"parent_run_id": parent.info.run_id, "config_digest": digest,
-                    "compare_digest": parent.data.tags.get("compare_digest", digest),
+            digest = parent.data.tags.get(CONFIG_DIGEST, "")
+            head = {"parent_run_id": parent.info.run_id, CONFIG_DIGEST: digest,
+                    COMPARE_DIGEST: parent.data.tags.get(COMPARE_DIGEST, digest),
                     "start_time": parent.info.start_time,
                     **{t: child.data.tags.get(t, "") for t in tags}}
             curves = self._curves(child, prefix)
@@ -490,18 +511,17 @@ class Tracker:
 
     def seeds_used(self, compare_digest: str) -> set[int]:
         """The seeds of every finished parent run tagged with this ``compare_digest``."""
-        runs = self._search("tags.`geoal.role` = 'parent' and attributes.status = 'FINISHED' "
-                            f"and tags.compare_digest = '{compare_digest}'")
-        return {int(s) for r in runs for s in r.data.tags.get("seeds", "").split()}
+        runs = self._search(f"{_finished('parent')} and tags.{COMPARE_DIGEST} = '{compare_digest}'")
+        return {int(s) for r in runs for s in r.data.tags.get(SEEDS, "").split()}
 
     def parent_params(self) -> dict[str, dict[str, str]]:
         """Every finished parent run's params (the flattened config): run id → {key: value}."""
         return {p.info.run_id: dict(p.data.params) for p in self._search(
-            "tags.`geoal.role` = 'parent' and attributes.status = 'FINISHED'")}
+            _finished("parent"))}
 
     def children(self, parent_id: str) -> list:
         """The child runs of a parent run."""
-        flt = f"tags.mlflow.parentRunId = '{parent_id}'"
+        flt = f"tags.{PARENT_RUN} = '{parent_id}'"
         return list(self.client.search_runs([self.experiment_id], filter_string=flt))
 
     def artifact_dir(self, run_id: str) -> Path | None:

@@ -44,6 +44,7 @@ from geoal.data.retime import retime
 from geoal.errors import ConfigError, DataError
 from geoal.experiments.base import StreamExperiment, register
 from geoal.oracle import Demonstration, Oracle
+from geoal.store import DEMOS, TRAJECTORIES
 from geoal.stream import Pair
 
 
@@ -326,11 +327,11 @@ class Panda(StreamExperiment):
         key = f"{Pair(0, 1).name}_frames"  # the one pair, a → b
         runs = {}
         for r in (0, last_round):
-            with np.load(store.round_dir(r) / "trajectories.npz") as npz:
+            with np.load(store.round_dir(r) / f"{TRAJECTORIES}.npz") as npz:
                 runs[r] = oracle.execute(npz[key]).q[::10]  # (T / 10, 7): every 10 ms
         before, after = "before (round 0)", f"after (round {last_round})"
         naive_q = oracle.execute(oracle.naive(cfg.stream.frames)).q[::10]
-        shown = store.arrays("demos")  # the requested transitions (None: none were asked)
+        shown = store.arrays(DEMOS)  # the requested transitions (None: none were asked)
         requested = []
         if shown is not None:  # one demonstration per (round, index): there is one pair
             for r, k in sorted(set(zip(shown["round"].tolist(), shown["demo"].tolist(), strict=True))):
