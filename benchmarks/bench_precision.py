@@ -38,7 +38,7 @@ def main() -> None:
         x, test = torch.as_tensor(ds.train), torch.as_tensor(ds.test)
         for seed in range(n):
             result = fit(cfg, x, seed)
-            rows[precision].append({**result.metrics,
+            rows[precision].append({**result.record(),
                                     "test_error": reconstruction_error(result.model, test)})
             print(precision, seed, {k: round(rows[precision][-1][k], 4) for k in KEYS},
                   file=sys.stderr, flush=True)

@@ -54,10 +54,10 @@ def stream_fit(name: str):
     path = settings.OUTPUTS_DIR / "bench" / f"{name}-round0.pt"
     if path.exists():
         model, meta = load_model(path)
-        result = Fit(model, model.encoder_means(x), meta["metrics"])
+        result = Fit.from_record(model, model.encoder_means(x), meta["metrics"])
     else:
         result = fit(cfg, x, cfg.seed)
-        save_model(result.model, path, meta={"metrics": json.loads(json.dumps(result.metrics))})
+        save_model(result.model, path, meta={"metrics": json.loads(json.dumps(result.record()))})
     for p in result.model.parameters():
         p.requires_grad_(False)
     anchors = result.model.encoder_means(torch.as_tensor(exp.oracle.anchor_observations()))

@@ -76,7 +76,7 @@ def round_zero(config: ExperimentConfig, seed: int, folder: str, data: str, uri:
         log.info("seed %d round 0: done in an earlier flow run", seed)
     else:
         log.info("seed %d round 0: test error %.4g, α %.3g, τ %.3g (%.0f s)", seed,
-                 fit.metrics["test_recon_error"], fit.metrics["alpha"], fit.tau,
+                 fit.metrics["test_recon_error"], fit.alpha, fit.tau,
                  fit.metrics["train_seconds"])
     Tracker(cfg.name, uri).log_model(run_id, fit.model, f"round0-seed{seed}", dataset.test[:5])
     return folder

@@ -77,7 +77,7 @@ def run_demo(cfg: ExperimentConfig, dataset: Dataset, out: Path) -> dict:
         "train_recon_mse": m["train_recon_mse"],
         "test_recon_mse": reconstruction_error(model, x_test),
         "final_train_neg_bound": m["train_neg_bound"],
-        "alpha": m["alpha"],
+        "alpha": result.alpha,
         "alpha_residual": m["alpha_residual"],
         "tau": tau,
         "tau_rule": cfg.calibration.threshold,
@@ -104,7 +104,7 @@ def run_demo(cfg: ExperimentConfig, dataset: Dataset, out: Path) -> dict:
     summary["seconds"] = round(time.perf_counter() - t0, 2)
     _write_folder(out, figures, model, summary)
     log.info("wrote %s (train %.1f s, α = %.4g, τ = %.4g, test MSE %.4g)",
-             out, m["train_seconds"], m["alpha"], tau, summary["test_recon_mse"])
+             out, m["train_seconds"], result.alpha, tau, summary["test_recon_mse"])
     return summary
 
 

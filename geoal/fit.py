@@ -24,16 +24,24 @@ class Fit:
     """The trained model, α set to the calibrated value, eval mode."""
     latents: torch.Tensor
     """(N, d) encoder means of the training data."""
+    tau: float
+    """The MF threshold τ (`tau_of`)."""
+    alpha: float
+    """The calibrated RBF variance scale α (eq. upal; `geoal.model.calibrate_alpha`)."""
     metrics: dict[str, float]
-    """The round's scalars: train_neg_bound, train_recon_mse, tau, alpha, alpha_residual,
-    n_train, train_seconds, attempts, training_failed, restart_kept, tau_mean_std (the paper's
-    τ over all training latents, whatever rule gave tau; a pool round prepends its test
-    errors)."""
+    """The round's other scalars: train_neg_bound, train_recon_mse, alpha_residual, n_train,
+    train_seconds, attempts, training_failed, restart_kept, tau_mean_std (the paper's τ over
+    all training latents, whatever rule gave tau; a pool round prepends its test errors)."""
 
-    @property
-    def tau(self) -> float:
-        """The MF threshold τ."""
-        return self.metrics["tau"]
+    def record(self) -> dict[str, float]:
+        """Every scalar of the fit, τ and α first: what metrics.json and rounds.csv hold."""
+        return {"tau": self.tau, "alpha": self.alpha, **self.metrics}
+
+    @classmethod
+    def from_record(cls, model: IWAE, latents: torch.Tensor, record: dict[str, float]) -> Fit:
+        """The fit whose `record` is ``record``."""
+        rest = dict(record)
+        return cls(model, latents, rest.pop("tau"), rest.pop("alpha"), rest)
 
 
 def fit(cfg: ExperimentConfig, x: torch.Tensor, seed: int, init: IWAE | None = None,
@@ -51,9 +59,7 @@ def fit(cfg: ExperimentConfig, x: torch.Tensor, seed: int, init: IWAE | None = N
     metrics = {
         "train_neg_bound": history[-1]["neg_bound"] if history else float("nan"),
         "train_recon_mse": result.recon_mse,
-        "tau": tau,
         "tau_mean_std": tau_mean_std,
-        "alpha": calib.alpha,
         "alpha_residual": calib.residual,
         "n_train": float(len(z)),
         "train_seconds": result.seconds,
@@ -61,7 +67,7 @@ def fit(cfg: ExperimentConfig, x: torch.Tensor, seed: int, init: IWAE | None = N
         "training_failed": float(result.failed),
         "restart_kept": float(result.restart),
     }
-    return Fit(model, z, metrics)
+    return Fit(model, z, tau, calib.alpha, metrics)
 
 
 @torch.no_grad()

@@ -29,7 +29,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pandas as pd
@@ -127,7 +127,7 @@ def fit_round(cfg: ExperimentConfig, dataset: Dataset, acquired: list[int], seed
               init: IWAE | None = None) -> Fit:
     """Train on the training set ∪ acquired, calibrate α, τ; the test errors lead the metrics."""
     result = fit(cfg, training_set(dataset, acquired), seed, init)
-    return Fit(result.model, result.latents, {**region_errors(result.model, dataset), **result.metrics})
+    return replace(result, metrics={**region_errors(result.model, dataset), **result.metrics})
 
 
 def round_seed(seed: int, round_: int) -> int:
@@ -210,7 +210,7 @@ def lane_round(cfg: ExperimentConfig, dataset: Dataset, strategy: Strategy, lane
         picks, scores = acquire(strategy, current.model, dataset, acquired, acq.k, gen)
         store.append(ACQUIRED, provenance(dataset, picks, scores, r, lane))
         idx = picks.tolist()
-    metrics = {**current.metrics, "round_seconds": time.perf_counter() - t0}
+    metrics = {**current.record(), "round_seconds": time.perf_counter() - t0}
     store.append(ROUNDS, pd.DataFrame([{"round": r, "strategy": lane.strategy, "seed": lane.seed,
                                           **metrics}]))
     log.info("  %-12s seed %d round %d/%d: test error %.4g, τ %.3g, α %.3g, n_train %d",

@@ -167,9 +167,8 @@ class RunStore:
     def save_fit(self, r: int, fit: Fit) -> None:
         """Round r's model, then its metrics (metrics.json last: its presence means complete)."""
         folder = self.round_dir(r)
-        save_model(fit.model, folder / "model.pt", meta={"alpha": fit.metrics["alpha"],
-                                                         "tau": fit.metrics["tau"]})
-        write_text(folder / "metrics.json", json.dumps(fit.metrics, indent=2))
+        save_model(fit.model, folder / "model.pt", meta={"alpha": fit.alpha, "tau": fit.tau})
+        write_text(folder / "metrics.json", json.dumps(fit.record(), indent=2))
 
     def fit_or_load(self, r: int, x: torch.Tensor, train: Callable[[], Fit]) -> tuple[Fit, bool]:
         """Round r's fit: read back (`load_fit`) where it was saved completely — a rerun after
@@ -205,4 +204,4 @@ class RunStore:
         except (OSError, ValueError):
             raise CheckpointError(f"{folder / 'metrics.json'}: unreadable round metrics; "
                                   f"delete {folder} to retrain that round") from None
-        return Fit(model, model.encoder_means(x), metrics)
+        return Fit.from_record(model, model.encoder_means(x), metrics)

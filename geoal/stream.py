@@ -247,7 +247,7 @@ class StreamRound:
 
     def metrics(self) -> dict[str, float]:
         """The round's scalars: fit metrics, counts, per-pair max MF / τ and figures, extras."""
-        out = self.fit.metrics | self.decisions.metrics() | {
+        out = self.fit.record() | self.decisions.metrics() | {
             "n_demonstrations": float(self.n_demonstrations),
             "n_exceeding": float(sum(t.exceeds for t in self.trajectories))}
         for t in self.trajectories:

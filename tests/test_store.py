@@ -46,7 +46,7 @@ def test_tables_append_and_arrays_round_trip(tmp_path):
 def test_a_fit_round_trips_with_its_latents(trained_toy, tmp_path):
     result, x = trained_toy
     model = result.model
-    fit = Fit(model, model.encoder_means(x), {"tau": 1.5, "alpha": float(model.rbf.alpha), "n_train": 3.0})
+    fit = Fit(model, model.encoder_means(x), 1.5, float(model.rbf.alpha), {"n_train": 3.0})
     store = RunStore(tmp_path)
     assert not store.has_fit(2) and store.fitted_rounds() == []
     store.save_fit(2, fit)
@@ -54,7 +54,7 @@ def test_a_fit_round_trips_with_its_latents(trained_toy, tmp_path):
     (store.round_dir(5) / "metrics.json").write_text("{}")  # no model.pt: not a complete fit
     assert store.has_fit(2) and store.fitted_rounds() == [2, 10]  # numeric order, complete only
     back = store.load_fit(2, x)
-    assert back.metrics == fit.metrics and back.tau == 1.5
+    assert back.record() == fit.record() and back.tau == 1.5 and back.alpha == fit.alpha
     torch.testing.assert_close(back.latents, fit.latents, rtol=0, atol=0)
     z = torch.randn(20, 2, generator=torch.Generator().manual_seed(0))
     with torch.no_grad():
