@@ -31,7 +31,7 @@ import torch
 from torch.utils.data import DataLoader, TensorDataset
 
 from geoal import settings
-from geoal.config import load_config
+from geoal.config_loader import load_config
 from geoal.data import make_toy
 from geoal.machine import cpu_model, resolve_precision
 from geoal.model import IWAE

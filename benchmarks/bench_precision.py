@@ -18,7 +18,7 @@ import sys
 import torch
 
 from geoal import settings
-from geoal.config import load_config
+from geoal.config_loader import load_config
 from geoal.data import make_toy
 from geoal.fit import fit
 from geoal.model import reconstruction_error

@@ -12,7 +12,7 @@ import time
 import torch
 
 from geoal import settings
-from geoal.config import load_config
+from geoal.config_loader import load_config
 from geoal.machine import choose, cpu_model, native_bf16_flags
 from geoal.model.probe import measure
 

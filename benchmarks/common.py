@@ -7,7 +7,7 @@ import time
 import torch
 
 from geoal import settings
-from geoal.config import load_config
+from geoal.config_loader import load_config
 from geoal.data import make_toy
 from geoal.model import calibrate_alpha, load_model, save_model, train_iwae, with_alpha
 

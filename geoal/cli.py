@@ -36,7 +36,7 @@ from pathlib import Path
 
 import geoal  # noqa: F401 — applies the offline defaults before anything else is imported
 from geoal import prefect_api, report, settings, stop
-from geoal.config import load_config
+from geoal.config_loader import load_config
 from geoal.errors import ConfigError, GeoalError, ServerError
 from geoal.experiments import PoolExperiment, experiment
 from geoal.tracking import check_store

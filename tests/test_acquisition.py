@@ -207,7 +207,7 @@ def test_a_strategy_takes_its_own_typed_parameters(tmp_path, monkeypatch, model,
 
 
 def test_strategy_parameters_from_yaml_are_checked_before_a_run(tmp_path):
-    from geoal.config import load_config
+    from geoal.config_loader import load_config
     from geoal.experiments import experiment
 
     path = tmp_path / "c.yaml"

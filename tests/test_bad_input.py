@@ -15,7 +15,7 @@ import pytest
 import torch
 
 from geoal import cli, machine, runs, settings
-from geoal.config import load_config
+from geoal.config_loader import load_config
 from geoal.tracking import Tracker
 
 

@@ -9,7 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from geoal.config import ConfigError, config_from_dict, load_config
+from geoal.config import ConfigError
+from geoal.config_loader import config_from_dict, load_config
 
 CONFIGS = sorted(Path(__file__).resolve().parent.parent.glob("configs/*.yaml"))
 

@@ -9,7 +9,7 @@ import json
 import pytest
 
 from geoal import runs, settings
-from geoal.config import load_config
+from geoal.config_loader import load_config
 from geoal.errors import RunError
 from geoal.store import contained
 from tests.test_bad_input import _fails, _snapshot, store  # noqa: F401 — the fixture

@@ -9,7 +9,7 @@ import sys
 import pytest
 import torch
 
-from geoal.config import load_config
+from geoal.config_loader import load_config
 from geoal.experiments import experiment
 from geoal.geometry import log_magnification_factor
 from geoal.model import load_model

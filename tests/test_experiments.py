@@ -10,7 +10,8 @@ from typing import Literal
 import numpy as np
 import pytest
 
-from geoal.config import DataSection, ExperimentConfig, ModelConfig, StreamConfig, TrainConfig, load_config
+from geoal.config import DataSection, ExperimentConfig, ModelConfig, StreamConfig, TrainConfig
+from geoal.config_loader import load_config
 from geoal.errors import ConfigError
 from geoal.experiments import EXPERIMENTS, StreamExperiment, experiment, get_experiment, register
 from geoal.oracle import Demonstration, Oracle

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 import yaml
 
-from geoal.config import load_config
+from geoal.config_loader import load_config
 from geoal.data.pendulum import demonstrate, movement, render
 from geoal.errors import ConfigError, DataError
 from geoal.experiments import experiment

@@ -21,7 +21,7 @@ CHECKS = {
     "geoal.acquisition": "import geoal.acquisition",
     "geoal.experiments": "import geoal.experiments",
     "geoal.model": "import geoal.model",
-    "a config": "from geoal.config import load_config\n"
+    "a config": "from geoal.config_loader import load_config\n"
                 "load_config('configs/toy-quick.yaml')\n"
                 "assert 'geoal.experiments.toy' in sys.modules\n"
                 "assert 'geoal.experiments.panda' not in sys.modules\n"

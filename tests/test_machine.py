@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from geoal import machine, runs
-from geoal.config import load_config
+from geoal.config_loader import load_config
 from geoal.errors import RunError
 from tests.conftest import tiny_config
 from tests.test_bad_input import _fails, _snapshot, store  # noqa: F401 — the fixture

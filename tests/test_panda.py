@@ -274,7 +274,7 @@ def test_panda_quick_is_the_papers_before_and_after(tmp_path):
     demonstrations; the naive interpolation collides in every round."""
     from pathlib import Path
 
-    from geoal.config import load_config
+    from geoal.config_loader import load_config
     from geoal.experiments import experiment
     from geoal.store import RunStore
     from geoal.stream import run_stream

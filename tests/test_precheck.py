@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from geoal import settings
-from geoal.config import load_config
+from geoal.config_loader import load_config
 from geoal.experiments import experiment
 from tests.test_bad_input import _fails, _npz, _snapshot, store  # noqa: F401 — the fixture
 

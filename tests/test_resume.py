@@ -20,7 +20,8 @@ import pandas as pd
 import pytest
 import yaml
 
-from geoal.config import AcquisitionConfig, StreamConfig, load_config
+from geoal.config import AcquisitionConfig, StreamConfig
+from geoal.config_loader import load_config
 from geoal.oracle import Demonstration, Oracle
 from geoal.store import RunStore
 from geoal.tracking import Tracker

@@ -216,7 +216,7 @@ def pendulum_quick_round_zero():
     its four pairs by name, the fold share of its latents, and the precision it trained in."""
     import torch
 
-    from geoal.config import load_config
+    from geoal.config_loader import load_config
     from geoal.experiments import experiment
     from geoal.experiments.pendulum import fold_share
     from geoal.fit import fit
