@@ -1,11 +1,12 @@
 """Every decision rule on every saved decision of stream runs: false alarms on in-distribution
 pairs and hits on round-0 gap pairs, per rule, with the oracle's verdict beside them.
 
-    .venv/bin/python benchmarks/stream_rules.py RUN_FOLDER [RUN_FOLDER ...] [--rejudge]
+    .venv/bin/python benchmarks/stream_rules.py RUN_FOLDER [RUN_FOLDER ...] [--rejudge] [--set=KEY=VALUE]
 
 Each RUN_FOLDER is ``outputs/<name>/<parent run id>/`` of a pendulum or Panda stream run.
 Ratios are the loop's own (trajectories.csv); ``--rejudge`` recomputes them from each round's
-saved model and geodesic with the current rules (for runs made before a rule existed).
+saved model and geodesic with the current rules (for runs made before a rule existed), under
+the run's config changed by any ``--set=KEY=VALUE``.
 
 A pair is *in distribution* in round r when its anchors lie inside one range of the data (the
 pendulum's A1A2, A3A4) or when a demonstration of it was recorded before round r; a *gap* pair
@@ -35,14 +36,23 @@ IN_RANGE = {"pendulum": {"A1A2", "A3A4"}, "panda": set()}
 SMOOTH_DEG = 10.0
 
 
-def _config(store: RunStore) -> ExperimentConfig:
+def _config(store: RunStore, sets: list[str] = ()) -> ExperimentConfig:
+    """The run's config, with ``KEY=VALUE`` overrides (``--set=stream.reference.data=all``)."""
     from geoal import settings, tracking
+    from geoal.config_loader import config_from_dict, parse_override
 
     run_id = store.folder.name
-    cfg = tracking.run_config(settings.mlflow_tracking_uri(), run_id)
-    if cfg is None:
+    tree = tracking.run_config(settings.mlflow_tracking_uri(), run_id)
+    if tree is None:
         raise SystemExit(f"stream_rules: run {run_id} is not in {settings.mlflow_tracking_uri()}")
-    return ExperimentConfig.model_validate(cfg)
+    tree = ExperimentConfig.model_validate(tree).model_dump(mode="json")
+    for item in sets:
+        key, value = parse_override(item)
+        node = tree
+        for part in key.split(".")[:-1]:
+            node = node[part]
+        node[key.split(".")[-1]] = value
+    return config_from_dict(tree, "stream_rules")
 
 
 def _rejudged(store: RunStore, cfg: ExperimentConfig) -> pd.DataFrame:
@@ -54,7 +64,7 @@ def _rejudged(store: RunStore, cfg: ExperimentConfig) -> pd.DataFrame:
         if saved is None:
             continue
         fit_ = round_fit(data["initial"], store, r)
-        decisions = round_decisions(fit_, cfg.stream, cfg.seed, r)
+        decisions = round_decisions(fit_, cfg.stream, cfg.seed, r, len(data["initial"]))
         for name in names:
             from geoal.geometry import Geodesic
 
@@ -67,11 +77,11 @@ def _rejudged(store: RunStore, cfg: ExperimentConfig) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def decisions_of(folder: Path, rejudge: bool) -> pd.DataFrame:
+def decisions_of(folder: Path, rejudge: bool, sets: list[str] = ()) -> pd.DataFrame:
     """One row per (round, pair) of a run: every rule's ratio, in-distribution / gap, the
     oracle's verdict."""
     store = RunStore(folder)
-    cfg = _config(store)
+    cfg = _config(store, sets)
     kind = cfg.data.kind
     saved = store.table("trajectories")
     table = _rejudged(store, cfg) if rejudge else saved
@@ -113,8 +123,9 @@ def main(argv: list[str]) -> None:
     from geoal.report import markdown
 
     rejudge = "--rejudge" in argv
-    folders = [Path(a) for a in argv if a != "--rejudge"]
-    table = pd.concat([decisions_of(f, rejudge) for f in folders], ignore_index=True)
+    sets = [a.removeprefix("--set=") for a in argv if a.startswith("--set=")]
+    folders = [Path(a) for a in argv if not a.startswith("--")]
+    table = pd.concat([decisions_of(f, rejudge, sets) for f in folders], ignore_index=True)
     with pd.option_context("display.width", 200):
         print(table.round(3).to_string(index=False))
     print()

@@ -299,6 +299,10 @@ class ReferenceConfig(Strict):
     the training latents, between random pairs of latents the graph connects. Not used by the
     paper's ``mf`` rule, whose τ is `CalibrationConfig`'s."""
 
+    data: Literal["initial", "all"] = "initial"
+    """Which training latents the reference curves run through: ``initial``, the data set the
+    run started from, so that a curve along squeezed or blurred demonstrations is judged
+    against how the model treats well-sampled data; ``all``, demonstrations included."""
     curves: Annotated[int, Field(ge=19)] = 200
     """Reference curves per round (the conformal threshold needs at least 1 / false_alarm − 1)."""
     false_alarm: Annotated[float, Field(gt=0, lt=1)] = 0.05

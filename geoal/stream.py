@@ -190,10 +190,12 @@ def frame_points(g: Geodesic, f, cfg: StreamConfig) -> tuple[torch.Tensor, np.nd
     return points, t.numpy()
 
 
-def round_decisions(fit_: Fit, cfg: StreamConfig, seed: int, r: int) -> Decisions:
+def round_decisions(fit_: Fit, cfg: StreamConfig, seed: int, r: int, n_initial: int) -> Decisions:
     """Round r's decision rules, calibrated under ``fit_``'s model (reference curves drawn from
-    the run's ``seed`` and the round)."""
-    return calibrate(cfg.decision, fit_.model.embedding, fit_.latents, fit_.tau, cfg.reference,
+    the run's ``seed`` and the round, through the first ``n_initial`` training latents — the
+    initial data — or all of them, as ``cfg.reference.data`` says)."""
+    z = fit_.latents[:n_initial] if cfg.reference.data == "initial" else fit_.latents
+    return calibrate(cfg.decision, fit_.model.embedding, z, fit_.tau, cfg.reference,
                      derive_seed(seed, "reference", r))
 
 
@@ -391,7 +393,7 @@ def decide_in_run(store: RunStore, cfg: StreamConfig, seed: int, r: int | None =
     t1 = time.perf_counter()
     g = decide(fit_, z0, z1, cfg, graph)
     seconds = time.perf_counter() - t1
-    decisions = round_decisions(fit_, cfg, seed, r)
+    decisions = round_decisions(fit_, cfg, seed, r, len(data["initial"]))
     return RunDecision(name, r, g, fit_.tau, decisions.rule, judge(decisions, fit_, g),
                        t1 - t0, seconds)
 
@@ -426,7 +428,7 @@ def stream_round(cfg: ExperimentConfig, x0: np.ndarray, oracle: Oracle, store: R
     x = torch.as_tensor(np.concatenate([x0, *(d.demo.observations for d in shown)]), dtype=torch.float32)
     # every round trains from the same seed: rounds differ only by their data
     fitted, _ = store.fit_or_load(r, x, lambda: fit(cfg, x, seed, n_initial=len(x0)))
-    decisions = round_decisions(fitted, scfg, seed, r)
+    decisions = round_decisions(fitted, scfg, seed, r, len(x0))
     trajs = trajectories(fitted, oracle, scfg, decisions, [d.demo for d in shown])
     exceeding = [k for k, t in enumerate(trajs) if t.exceeds]
     requested = exceeding if r < scfg.rounds else []

@@ -52,6 +52,23 @@ def _max_jac_norm(jac, z: torch.Tensor) -> float:
     return max(float(torch.linalg.matrix_norm(jac(part)).max()) for part in z.split(4096))
 
 
+def _bisect(jsig, target: float, lo: float, hi: float, at_lo: float,
+            cfg: CalibrationConfig) -> tuple[float, float]:
+    """Bisection of jsig(log α) = target on [lo, hi] (``at_lo`` = jsig(lo)), to ``cfg.rtol``
+    or ``cfg.max_bisections`` steps: the last log α tried and jsig there."""
+    mid, value, above = lo, at_lo, at_lo > target
+    for _ in range(cfg.max_bisections):
+        mid = 0.5 * (lo + hi)
+        value = jsig(mid)
+        if abs(value - target) <= cfg.rtol * target:
+            break
+        if (value > target) == above:
+            lo = mid
+        else:
+            hi = mid
+    return mid, value
+
+
 def calibrate_alpha(model: IWAE, z_train: torch.Tensor, cfg: CalibrationConfig) -> AlphaCalibration:
     """Find α with max‖J_σ‖ = max‖J_μ‖ over ``z_train`` to relative tolerance ``cfg.rtol``.
 
@@ -96,17 +113,7 @@ def calibrate_alpha(model: IWAE, z_train: torch.Tensor, cfg: CalibrationConfig) 
         )
     ref = math.log(alpha_trained)
     i, j = min(brackets, key=lambda b: abs(0.5 * (logs[b[0]] + logs[b[1]]) - ref))
-    lo, hi, s_lo = logs[i], logs[j], sign[i]
-    mid, value = lo, values[i]
-    for _ in range(cfg.max_bisections):
-        mid = 0.5 * (lo + hi)
-        value = jsig(mid)
-        if abs(value - target) <= cfg.rtol * target:
-            break
-        if (value - target > 0) == (s_lo > 0):
-            lo = mid
-        else:
-            hi = mid
+    mid, value = _bisect(jsig, target, logs[i], logs[j], values[i], cfg)
     rbf.alpha.fill_(math.exp(mid))
     alpha = float(rbf.alpha)  # the value a float32 parameter holds
     return AlphaCalibration(
