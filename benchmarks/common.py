@@ -97,6 +97,23 @@ def wall_seconds(run_id: str) -> float | None:
     return tracking.run_seconds(settings.mlflow_tracking_uri(), run_id)
 
 
+def verdict(run_id: str, rounds, before: bool, after: bool, stopped: bool) -> dict:
+    """The columns every per-seed table ends with: retrainings, whether the loop stopped by
+    itself, the two patterns, training and wall seconds."""
+    wall = wall_seconds(run_id)
+    return {"retrainings": int(rounds.iloc[-1]["round"]), "stopped itself": stopped,
+            "before ok": before, "after ok": after,
+            "train s": round(float(rounds["train_seconds"].sum())),
+            "wall s": None if wall is None else round(wall)}
+
+
+def seed_main(summary) -> None:
+    """A per-seed script's entry: ``summary(run_id)`` of every run id on the command line."""
+    import sys
+
+    seed_table([summary(r) for r in sys.argv[1:]])
+
+
 def seed_table(rows: list[dict]) -> None:
     """Print per-seed rows (each with ``before ok`` and ``after ok``) and the counts."""
     import pandas as pd

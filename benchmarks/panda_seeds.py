@@ -21,7 +21,7 @@ from pathlib import Path
 import pandas as pd
 
 sys.path.insert(0, str(Path(__file__).parent))
-from common import ratio_key, rule_of, run_rounds, seed_table, wall_seconds  # noqa: E402
+from common import ratio_key, rule_of, run_rounds, seed_main, verdict  # noqa: E402
 
 PAIR = "A1A2"
 
@@ -38,7 +38,6 @@ def summary(run_id: str) -> dict:
     before_ok = m(first, ratio) > 1 and m(first, "contacts") > 0
     after_ok = (stopped and m(last, "contacts") == 0 and m(last, "jerk") < m(first, "jerk")
                 and m(last, "dist_to_demos") < m(first, "dist_to_demos"))
-    wall = wall_seconds(run_id)
     return {
         "config": cfg.get("name", "?"), "rule": rule_of(cfg), "seed": cfg.get("seed", "?"),
         "ratio before → after": f"{m(first, ratio):.2f} → {m(last, ratio):.2f}",
@@ -49,18 +48,9 @@ def summary(run_id: str) -> dict:
         "EE to demos (mm)": f"{1000 * m(first, 'dist_to_demos'):.0f} → {1000 * m(last, 'dist_to_demos'):.0f}",
         "duration (s)": f"{m(first, 'duration'):.1f} → {m(last, 'duration'):.1f}",
         "naive contacts": f"{float(first['naive_contacts']):.0f}",
-        "retrainings": int(last["round"]),
-        "stopped itself": stopped,
-        "before ok": before_ok,
-        "after ok": after_ok,
-        "train s": round(float(rounds["train_seconds"].sum())),
-        "wall s": None if wall is None else round(wall),
+        **verdict(run_id, rounds, before_ok, after_ok, stopped),
     }
 
 
-def main(run_ids: list[str]) -> None:
-    seed_table([summary(r) for r in run_ids])
-
-
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    seed_main(summary)

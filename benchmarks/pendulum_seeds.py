@@ -21,7 +21,7 @@ from pathlib import Path
 import pandas as pd
 
 sys.path.insert(0, str(Path(__file__).parent))
-from common import ratio_key, rule_of, run_rounds, seed_table, wall_seconds  # noqa: E402
+from common import ratio_key, rule_of, run_rounds, seed_main, verdict  # noqa: E402
 
 PAIRS = ("A1A2", "A2A3", "A3A4", "A4A1")
 GAPS = ("A2A3", "A4A1")
@@ -48,25 +48,15 @@ def summary(run_id: str) -> dict:
     cfg, rounds = run_rounds(run_id, "pendulum_seeds")
     first, last = rounds.iloc[0], rounds.iloc[-1]
     stopped = int(last["n_exceeding"]) == 0  # nothing left above τ: the loop ended by itself
-    wall = wall_seconds(run_id)
     return {
         "config": cfg.get("name", "?"), "rule": rule_of(cfg), "seed": cfg.get("seed", "?"),
         **{f"before {p}": cell(first, p) for p in PAIRS},
         **{f"after {p}": cell(last, p) for p in PAIRS},
         "fold before/after": f"{first['fold_share']:.4f} / {last['fold_share']:.4f}",
         "demos": int(last["n_demonstrations"]),
-        "retrainings": int(last["round"]),
-        "stopped itself": stopped,
-        "before ok": before_ok(first),
-        "after ok": bool(after_ok(last) and stopped),
-        "train s": round(float(rounds["train_seconds"].sum())),
-        "wall s": None if wall is None else round(wall),
+        **verdict(run_id, rounds, before_ok(first), bool(after_ok(last) and stopped), stopped),
     }
 
 
-def main(run_ids: list[str]) -> None:
-    seed_table([summary(r) for r in run_ids])
-
-
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    seed_main(summary)
