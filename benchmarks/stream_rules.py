@@ -4,9 +4,9 @@ pairs and hits on round-0 gap pairs, per rule, with the oracle's verdict beside 
     .venv/bin/python benchmarks/stream_rules.py RUN_FOLDER [RUN_FOLDER ...] [--rejudge] [--set=KEY=VALUE]
 
 Each RUN_FOLDER is ``outputs/<name>/<parent run id>/`` of a pendulum or Panda stream run.
-Ratios are the loop's own (trajectories.csv); ``--rejudge`` recomputes them from each round's
-saved model and geodesic with the current rules (for runs made before a rule existed), under
-the run's config changed by any ``--set=KEY=VALUE``.
+Ratios are the loop's own (trajectories.csv); they are recomputed from each round's saved
+model and geodesic with the current rules for a run made before a rule existed, with
+``--rejudge``, or under the run's config changed by ``--set=KEY=VALUE``.
 
 A pair is *in distribution* in round r when its anchors lie inside one range of the data (the
 pendulum's A1A2, A3A4) or when a demonstration of it was recorded before round r; a *gap* pair
@@ -84,7 +84,8 @@ def decisions_of(folder: Path, rejudge: bool, sets: list[str] = ()) -> pd.DataFr
     cfg = _config(store, sets)
     kind = cfg.data.kind
     saved = store.table("trajectories")
-    table = _rejudged(store, cfg) if rejudge else saved
+    recorded_all = all(f"ratio_{n}" in saved for n in BUILTIN if n != "mf")
+    table = _rejudged(store, cfg) if rejudge or sets or not recorded_all else saved
     oracle = saved.set_index(["round", "pair"])
     demos = recorded(store.arrays("demos"))
     names = sorted(set(table["pair"]), key=lambda p: int(p[1:].split("A")[0]))

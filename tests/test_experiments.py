@@ -122,8 +122,10 @@ def test_a_plugin_experiment_runs_through_the_stream_flow(arc_run):
     folder = tracker.artifact_dir(result.parent_run_id)
     for name in ("round-0/latent_mf.png", "round-1/latent_mf.png", "off_curve.png", "demos.npz"):
         assert (folder / name).stat().st_size > 1000, name
-    table = result.table()  # what `geoal run` prints: the loop's columns, then the oracle's
-    assert list(table.columns) == ["round", "pair", "max_mf_over_tau", "exceeds", "off_curve"]
+    table = result.table()  # what `geoal run` prints: the decision, every rule's, the oracle's
+    assert list(table.columns) == ["round", "pair", "rule", "ratio", "exceeds", "max_mf_over_tau",
+                                   "ratio_stretch", "ratio_lambda_max", "ratio_uncertainty",
+                                   "off_curve"]
 
 
 def test_a_plugin_is_named_by_module_in_yaml(tmp_path):

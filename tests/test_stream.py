@@ -82,6 +82,27 @@ def pendulum_run(prefect_api, tmp_path_factory, sqlite_store):
     return cfg, Tracker(cfg.name, uri), result
 
 
+def test_the_deciding_rule_makes_the_requests_and_every_rule_is_recorded(pendulum_run):
+    """trajectories.csv: the deciding rule (the config's, mf) is named on every row, its ratio
+    is max MF / τ, a pair exceeds iff its ratio is above 1, a round requests exactly its
+    exceeding pairs (the last round none); every built-in rule's ratio is there and positive."""
+    import pandas as pd
+
+    from geoal.decision import BUILTIN
+
+    cfg, _, result = pendulum_run
+    rows = pd.read_csv(Path(result.out) / "trajectories.csv")
+    assert set(rows["rule"]) == {"mf"}
+    assert (rows["ratio"] == rows["max_mf_over_tau"]).all()
+    assert (rows["exceeds"] == (rows["ratio"] > 1)).all()
+    for rule in BUILTIN[1:]:
+        assert (rows[f"ratio_{rule}"] > 0).all(), rule
+    for r in result.tables["rounds"]:
+        asked = r["requested"].split() if isinstance(r["requested"], str) else []
+        flagged = rows[(rows["round"] == r["round"]) & rows["exceeds"]]["pair"].tolist()
+        assert asked == (flagged if r["round"] < cfg.stream.rounds else []), r["round"]
+
+
 def test_flow_queries_retrains_and_logs_every_round(pendulum_run):
     """Round 0 must find a pair above τ (the 30° gaps of R1 ∪ R2 are crossed by A2→A3 and
     A4→A1); its demonstrations join round 1's data, and every metric is logged per round."""
@@ -227,7 +248,7 @@ def pendulum_quick_round_zero():
     exp = experiment(cfg)
     x = torch.as_tensor(exp.initial_data(), dtype=torch.float32)
     result = fit(cfg, x, cfg.seed)
-    decisions = round_decisions(result, cfg.stream, cfg.seed, 0)
+    decisions = round_decisions(result, cfg.stream, cfg.seed, 0, len(x))
     trajs = {t.name: t for t in trajectories(result, exp.oracle, cfg.stream, decisions)}
     return trajs, fold_share(result.latents.numpy(), exp.images.angles), resolve_precision(cfg)
 
@@ -235,10 +256,10 @@ def pendulum_quick_round_zero():
 @pytest.mark.slow
 @pytest.mark.xdist_group("pendulum-quick")  # one worker trains the shared fixture
 def test_pendulum_quick_round_zero_asks_where_the_model_is_wrong(pendulum_quick_round_zero):
-    """The method's claim at round 0, on any machine: no folds; both gap-crossing pairs (A2→A3,
-    A4→A1) exceed τ and decode as jumps, not rotations; and the MF rule agrees with the
-    oracle's measure on every pair — a pair whose decoded movement jumps by more than 20°
-    exceeds τ, a pair below τ decodes smoothly (≤ 10° per frame)."""
+    """The method's claim at round 0: no folds; both gap-crossing pairs (A2→A3, A4→A1) are
+    flagged by the config's rule and decode as jumps, not rotations; and the rule agrees with
+    the oracle's measure on every pair — a pair whose decoded movement jumps by more than 20°
+    is flagged, a pair not flagged decodes smoothly (≤ 10° per frame)."""
     trajs, folds, _ = pendulum_quick_round_zero
     assert folds < 0.01
     for name in ("A2A3", "A4A1"):
@@ -251,22 +272,12 @@ def test_pendulum_quick_round_zero_asks_where_the_model_is_wrong(pendulum_quick_
 
 @pytest.mark.slow
 @pytest.mark.xdist_group("pendulum-quick")
-def test_pendulum_quick_round_zero_is_the_papers_before(pendulum_quick_round_zero, request):
+def test_pendulum_quick_round_zero_is_the_papers_before(pendulum_quick_round_zero):
     """The paper's Figs. pendulum_*_before_active on configs/pendulum-quick.yaml seed 0: only
-    the gap-crossing pairs exceed τ, and the pairs inside a range (A1→A2, A3→A4) decode as
-    smooth movements (docs/reports/pendulum.md).
-
-    Measured to hold where the model trains in bf16-mixed (a CPU with AMX) and not where it
-    trains in float32 (an AVX2 EPYC): there seed 0's A1→A2 geodesic cuts across curled arcs
-    (a 90° jump) and rightly exceeds τ — the recipe's in-range pairs are seed- and
-    numerics-dependent (the pendulum report's per-seed table). Expected to fail, strictly, where
-    training runs in float32: a fix that makes it hold there turns this into a failure to
-    remove the mark."""
-    trajs, _, precision = pendulum_quick_round_zero
-    if precision == "32-true":
-        request.applymarker(pytest.mark.xfail(
-            strict=True, reason="float32 training: seed 0's A1→A2 crosses curled arcs "
-                                "(measured on an AVX2 EPYC); the in-range pattern is not robust"))
+    the gap-crossing pairs are flagged, and the pairs inside a range (A1→A2, A3→A4) decode as
+    smooth movements (docs/reports/decisions.md: 5 of 5 seeds in float32 under the config's
+    rule and warm-up)."""
+    trajs, _, _ = pendulum_quick_round_zero
     assert {n for n, t in trajs.items() if t.exceeds} == {"A2A3", "A4A1"}
     for name in ("A1A2", "A3A4"):
         assert trajs[name].metrics["max_angle_jump"] <= 10.0
