@@ -1,7 +1,13 @@
 # The pendulum experiment (paper Section pendulum_experiment) in under 8 minutes on 2 CPU cores:
-# lr 5e-4 and batch 64 instead of the paper's 1e-4 and 32, 1 500 + 500 training steps, at most
+# lr 5e-4 and batch 64 instead of the paper's 1e-4 and 32, 1 000 + 500 training steps, at most
 # 3 retrainings. The choices beyond the paper, each a config field with its measured effect
-# (docs/reports/pendulum.md; 5 seeds of this config):
+# (docs/reports/pendulum.md and docs/reports/decisions.md; 5 seeds of this config):
+#   train.warmup_steps 1000 — with 1 500, each arc grew into a hairpin on 3 of 5 seeds in
+#       float32 and the in-range geodesic cut across its mouth (seed 0 A1→A2: 90° in one frame);
+#       with 1 000 every in-range pair followed its arc (4–7° per frame) on 5 of 5 seeds
+#   stream.decision stretch — geoal's curve-level rule: the before-pattern on 5 of 5 seeds at
+#       round 0 against 4 of 5 under the paper's mf, which missed seed 0's A2→A3 cross-fade
+#       (a 45° jump at 0.29 τ; the stretch along it was 1.5× its threshold)
 #   train.init pca, train.warmup_std 0.8 — the encoder starts on the images' principal plane,
 #       which is already the paper's ring of two arcs, and a larger fixed warm-up σ keeps the
 #       arcs short; a random start curled each arc (σ 0.4: A1→A2 cut across a curl, 40° jump)
@@ -44,7 +50,7 @@ train:
   n_importance: 5
   init: pca
   warmup_std: 0.8
-  warmup_steps: 1500
+  warmup_steps: 1000
   rbf_phase: variance
   rbf_steps: 500
   centre_refresh_every: 500
@@ -52,6 +58,7 @@ calibration:
   threshold: quantile
   threshold_quantile: 0.999
 stream:
+  decision: stretch
   rounds: 3
   demo_frames: 600
   demos_per_request: 5

@@ -43,6 +43,9 @@ calibration:
   threshold: quantile
   threshold_quantile: 0.999
 stream:
+  # the paper's rule; geoal's stretch rule, chosen for configs/pendulum-quick.yaml, was not
+  # measured on this config (docs/reports/decisions.md)
+  decision: mf
   rounds: 3
   demo_frames: 600
   demos_per_request: 5
