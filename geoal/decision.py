@@ -108,7 +108,10 @@ def reference_curves(latents: torch.Tensor, cfg: ReferenceConfig,
     z = latents[pick].double()  # (n, d)
     k = min(cfg.knn, len(z) - 1)
     dist, nbr = torch.cdist(z, z).fill_diagonal_(math.inf).topk(k, largest=False)  # (n, k)
-    median = float(dist.median())
+    positive = dist[dist > 0]  # repeated latents (a demonstration's rest frames) are at distance 0
+    if not len(positive):
+        raise ValueError("reference_curves: every sampled training latent is the same point")
+    median = float(positive.median())
     keep = (dist <= cfg.max_edge * median).flatten()
     src = torch.arange(len(z)).repeat_interleave(k)[keep].numpy()
     dst, w = nbr.flatten()[keep].numpy(), dist.flatten()[keep].numpy()

@@ -115,6 +115,9 @@ def test_reference_curves_stay_inside_the_data_and_repeat_under_a_seed():
         assert bool(((c[:, 0] > 1.0).all()) or ((c[:, 0] < 1.0).all())), "a curve crossed the gap"
     again = reference_curves(z, cfg, torch.Generator().manual_seed(0))
     assert all(torch.equal(a, b) for a, b in zip(curves, again, strict=True))
+    repeated = torch.cat([z, z[:1].expand(400, 2)])  # a run of rest frames: one latent 400 times
+    for c in reference_curves(repeated, cfg, torch.Generator().manual_seed(1)):
+        assert torch.isfinite(c).all() and len(c) >= 2
 
 
 @pytest.mark.parametrize("false_alarm", [0.05, 0.2])
