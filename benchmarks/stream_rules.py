@@ -39,20 +39,14 @@ SMOOTH_DEG = 10.0
 def _config(store: RunStore, sets: list[str] = ()) -> ExperimentConfig:
     """The run's config, with ``KEY=VALUE`` overrides (``--set=stream.reference.data=all``)."""
     from geoal import settings, tracking
-    from geoal.config_loader import config_from_dict, parse_override
+    from geoal.config_loader import apply_overrides, config_from_dict
 
     run_id = store.folder.name
     tree = tracking.run_config(settings.mlflow_tracking_uri(), run_id)
     if tree is None:
         raise SystemExit(f"stream_rules: run {run_id} is not in {settings.mlflow_tracking_uri()}")
     tree = ExperimentConfig.model_validate(tree).model_dump(mode="json")
-    for item in sets:
-        key, value = parse_override(item)
-        node = tree
-        for part in key.split(".")[:-1]:
-            node = node[part]
-        node[key.split(".")[-1]] = value
-    return config_from_dict(tree, "stream_rules")
+    return config_from_dict(apply_overrides(tree, sets), "stream_rules")
 
 
 def _rejudged(store: RunStore, cfg: ExperimentConfig) -> pd.DataFrame:
@@ -66,12 +60,8 @@ def _rejudged(store: RunStore, cfg: ExperimentConfig) -> pd.DataFrame:
         fit_ = round_fit(data["initial"], store, r)
         decisions = round_decisions(fit_, cfg.stream, cfg.seed, r, len(data["initial"]))
         for name in names:
-            from geoal.geometry import Geodesic
-
-            g = Geodesic(torch.as_tensor(saved[f"{name}_points"]), 0.0, 0.0,
-                         torch.as_tensor(saved[f"{name}_t"]), torch.as_tensor(saved[f"{name}_mf"]),
-                         0.0, "saved", 0, 0.0, 0.0)
-            ratios = judge(decisions, fit_, g)
+            ratios = judge(decisions, fit_, torch.as_tensor(saved[f"{name}_points"]),
+                           len(saved[f"{name}_t"]))
             rows.append({"round": r, "pair": name, "max_mf_over_tau": ratios["mf"],
                          **{f"ratio_{n}": v for n, v in ratios.items() if n != "mf"}})
     return pd.DataFrame(rows)

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import re
 from collections.abc import Mapping
 from typing import Annotated, Literal
@@ -318,6 +319,14 @@ class ReferenceConfig(Strict):
     jumps across a gap in the data (the gap is what a rule must flag)."""
     spacing: PositiveFloat = 1.0
     """Points along a reference curve, as a fraction of the median k-NN edge apart."""
+
+    @model_validator(mode="after")
+    def _enough_curves(self) -> ReferenceConfig:
+        least = math.ceil(1 / self.false_alarm - 1)
+        if self.curves < least:
+            raise ValueError(f"curves: a false_alarm of {self.false_alarm:g} needs at least {least} "
+                             f"reference curves (the conformal order statistic), got {self.curves}")
+        return self
 
 
 class StreamConfig(Strict):

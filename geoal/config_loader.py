@@ -101,10 +101,16 @@ def load_config(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -
         raise ConfigError(f"{path}: not valid YAML ({err.__class__.__name__})") from None
     if not isinstance(tree, dict):
         raise ConfigError(f"{path}: the top level must be a mapping of sections")
+    return config_from_dict(apply_overrides(tree, overrides), source=str(path))
+
+
+def apply_overrides(tree: dict, overrides: list[str] | tuple[str, ...]) -> dict:
+    """``tree`` (a config as nested dicts, changed in place and returned) with ``--set
+    a.b=value`` items applied; ``data.path=FILE`` as `load_config` describes."""
     for item in overrides:
         key, value = parse_override(item)
         if key == "data.path":  # a user's own data replace the config's data section
             tree["data"] = _with_path(tree.get("data"), value)
             continue
         _set_path(tree, key, value)
-    return config_from_dict(tree, source=str(path))
+    return tree

@@ -18,7 +18,7 @@ Rules are looked up by name in `RULES` (a user's as ``module:ClassName``, `get_r
 * ``lambda_max`` — geoal's: sqrt of G's largest eigenvalue, the stretch in the worst direction
   at each point, whether or not the curve goes that way.
 
-Both of geoal's rules are calibrated per curve (a deviation from the paper's pointwise τ):
+geoal's three rules are calibrated per curve (a deviation from the paper's pointwise τ):
 the profile is divided by its median over in-distribution reference curves of the same model
 (`reference_curves`), so a global rescale of the latent cancels, and the threshold is the
 conformal order statistic of the reference curves' maxima (`conformal_threshold`), so that
@@ -142,8 +142,8 @@ def reference_curves(latents: torch.Tensor, cfg: ReferenceConfig,
 class Threshold:
     """What a rule compares a curve with under one model."""
 
-    value: float
-    """The threshold on the curve's statistic over all reference curves (for ``mf``: τ)."""
+    fixed: float | None = None
+    """A threshold that does not depend on the curve: the paper's τ, for ``mf``."""
     scale: float = 1.0
     """The profile's unit: its median over the reference curves (1 for ``mf``)."""
     maxima: tuple[float, ...] = ()
@@ -153,12 +153,17 @@ class Threshold:
     false_alarm: float = 0.05
     """The false-alarm rate the conformal threshold is set at."""
 
+    @property
+    def value(self) -> float:
+        """The threshold over all reference curves (``fixed`` for ``mf``)."""
+        return self.at(0.0)
+
     def at(self, length: float) -> float:
         """The threshold for a curve of latent length ``length``: the conformal order statistic
         of the reference curves at least as long (the maximum of a longer curve is larger),
         or of the 2 / false_alarm longest when fewer are (``value`` for ``mf``)."""
-        if not self.maxima:
-            return self.value
+        if self.fixed is not None:
+            return self.fixed
         lengths, maxima = torch.tensor(self.lengths), torch.tensor(self.maxima)
         longer = maxima[lengths >= length]
         least = math.ceil(2 / self.false_alarm)
@@ -198,12 +203,13 @@ class Rule(ABC):
 
     def threshold(self, tau: float, reference: Sequence[Along], false_alarm: float) -> Threshold:
         """The threshold under one model: the profile's median over ``reference`` as its unit,
-        the conformal order statistic of the reference curves' maxima as its value."""
+        the conformal order statistic of the reference curves' maxima as its value (geoal's
+        curve-level calibration, in place of the paper's pointwise τ)."""
         profiles = [self.profile(a) for a in reference]
         scale = float(torch.cat(profiles).median())
         maxima = torch.stack([p.max() for p in profiles]) / scale
-        return Threshold(conformal_threshold(maxima, false_alarm), scale, tuple(maxima.tolist()),
-                         tuple(a.length() for a in reference), false_alarm)
+        return Threshold(None, scale, tuple(maxima.tolist()), tuple(a.length() for a in reference),
+                         false_alarm)
 
 
 RULES: dict[str, type[Rule]] = {}
@@ -227,12 +233,13 @@ class MagnificationFactor(Rule):
         return torch.exp(half_logdet_of_jacobian(a.J, eps=METRIC_EPS))
 
     def threshold(self, tau, reference, false_alarm):
-        return Threshold(tau)
+        return Threshold(fixed=tau)
 
 
 @register("stretch")
 class Stretch(Rule):
-    """‖J(c) ċ‖ / ‖ċ‖ along the curve: its speed under G per unit of latent speed."""
+    """‖J(c) ċ‖ / ‖ċ‖ along the curve: its speed under G per unit of latent speed, the
+    integrand of the curve's length (paper eq. length_final) per unit of latent length."""
 
     def profile(self, a):
         return (a.J.double() @ a.tangents().unsqueeze(-1)).squeeze(-1).norm(dim=-1)
@@ -240,7 +247,8 @@ class Stretch(Rule):
 
 @register("lambda_max")
 class LargestStretch(Rule):
-    """sqrt(λ_max(G)) at each point: the stretch of f in its most stretched direction."""
+    """sqrt(λ_max(G)) at each point, G = J_μᵀJ_μ + J_σᵀJ_σ (paper Section methods-geodesic):
+    the stretch of f in its most stretched direction."""
 
     def profile(self, a):
         J = a.J.double()

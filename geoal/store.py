@@ -34,7 +34,8 @@ __all__ = ["DATA", "RunStore", "atomic_write", "contained", "save_figures", "wri
 
 
 DATA = "data"
-"""data.npz: a run's own data (pool: train/test/pool; stream: initial, anchors)."""
+"""The run's data: ``<run folder>/data.npz`` (`geoal.experiments.Experiment.run_arrays`),
+written once by the flow's data task, read by every other task and by `geoal decide`."""
 ROUNDS = "rounds"
 """rounds.csv: one row per finished round (a pool lane's, a stream run's)."""
 ACQUIRED = "acquired"
@@ -48,8 +49,6 @@ DEMOS = "demos"
 def round_name(r: int) -> str:
     """``round-<r>``: round r's folder in a run, and its MLflow artifact path and model name."""
     return f"round-{r}"
-"""The run's data: ``<run folder>/data.npz`` (`geoal.experiments.Experiment.run_arrays`),
-written once by the flow's data task, read by every other task and by `geoal decide`."""
 
 
 def contained(root: str | Path, *parts: str) -> Path:

@@ -109,9 +109,9 @@ class Trajectory:
     """(F, D) decoder means at the frames."""
     frame_mf: np.ndarray
     """(F,) MF at the frames (interpolated from the dense samples)."""
-    rule: str = "mf"
+    rule: str
     """The rule that decides (``stream.decision``)."""
-    ratios: dict[str, float] = field(default_factory=dict)
+    ratios: dict[str, float]
     """Every rule's statistic / threshold (`geoal.decision.Decisions.ratios`)."""
     metrics: dict[str, float] = field(default_factory=dict)
     """The oracle's figures (`Oracle.measure`)."""
@@ -128,7 +128,7 @@ class Trajectory:
     @property
     def ratio(self) -> float:
         """The deciding rule's statistic / threshold: > 1 requests a demonstration."""
-        return self.ratios.get(self.rule, self.max_mf_over_tau)
+        return self.ratios[self.rule]
 
     @property
     def exceeds(self) -> bool:
@@ -199,9 +199,10 @@ def round_decisions(fit_: Fit, cfg: StreamConfig, seed: int, r: int, n_initial: 
                      derive_seed(seed, "reference", r))
 
 
-def judge(decisions: Decisions, fit_: Fit, g: Geodesic) -> dict[str, float]:
-    """Every rule's ratio for the geodesic ``g``, read at its dense MF samples."""
-    return decisions.ratios(along(fit_.model.embedding, resample(g.points, len(g.t))))
+def judge(decisions: Decisions, fit_: Fit, points: torch.Tensor, n: int) -> dict[str, float]:
+    """Every rule's ratio for the curve through ``points`` (T, d), read at ``n`` points equally
+    spaced in latent arc length (a geodesic's dense MF samples: n = len(g.t))."""
+    return decisions.ratios(along(fit_.model.embedding, resample(points, n)))
 
 
 def trajectories(fit_: Fit, oracle: Oracle, cfg: StreamConfig, decisions: Decisions,
@@ -220,7 +221,8 @@ def trajectories(fit_: Fit, oracle: Oracle, cfg: StreamConfig, decisions: Decisi
             frames = model.decoder_mean(points).numpy()  # (F, D)
         frame_mf = np.interp(frame_t, g.t.numpy(), g.mf.numpy())
         out.append(Trajectory(pair, g, fit_.tau, frame_t, frames, frame_mf, decisions.rule,
-                              judge(decisions, fit_, g), oracle.measure(frames, shown)))
+                              judge(decisions, fit_, g.points, len(g.t)),
+                              oracle.measure(frames, shown)))
     return out
 
 
@@ -394,8 +396,8 @@ def decide_in_run(store: RunStore, cfg: StreamConfig, seed: int, r: int | None =
     g = decide(fit_, z0, z1, cfg, graph)
     seconds = time.perf_counter() - t1
     decisions = round_decisions(fit_, cfg, seed, r, len(data["initial"]))
-    return RunDecision(name, r, g, fit_.tau, decisions.rule, judge(decisions, fit_, g),
-                       t1 - t0, seconds)
+    return RunDecision(name, r, g, fit_.tau, decisions.rule,
+                       judge(decisions, fit_, g.points, len(g.t)), t1 - t0, seconds)
 
 
 def _recorded(stored: dict[str, np.ndarray], r: int, pair: int, index: int) -> Recorded:

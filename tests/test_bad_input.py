@@ -111,6 +111,9 @@ def test_a_stream_flow_rejects_a_dimension_runner_or_rule_it_cannot_use(store, c
            "stream.decision: unknown rule 'bogus'; known: lambda_max, mf, stretch")
     _fails(capsys, ["run", "configs/pendulum-quick.yaml", "--set", "stream.reference.curves=5"],
            "stream.reference.curves")
+    _fails(capsys, ["run", "configs/pendulum-quick.yaml", "--set", "stream.reference.curves=50",
+                    "--set", "stream.reference.false_alarm=0.01"],
+           "a false_alarm of 0.01 needs at least 99 reference curves")
     assert _snapshot(tmp_path, tracker) == before
 
 

@@ -97,11 +97,10 @@ def test_geoals_rules_do_not_move_with_a_global_rescale_of_the_latent():
     for s in (1.0, 7.3):
         fs = lambda x, s=s: f(x / s)  # noqa: E731
         dec = calibrate("stretch", fs, z * s, 1.0, ReferenceConfig(curves=50), seed=3)
-        ratios[s] = dec.ratios(along(fs, resample(curve * s, 256)))
-        ratios[s]["mf_raw"] = ratios[s]["mf"] * 1.0  # τ = 1 in both: MF itself
+        ratios[s] = dec.ratios(along(fs, resample(curve * s, 256)))  # τ = 1: "mf" is MF itself
     for rule in ("stretch", "lambda_max"):
         assert ratios[7.3][rule] == pytest.approx(ratios[1.0][rule], rel=1e-6), rule
-    assert ratios[7.3]["mf_raw"] == pytest.approx(ratios[1.0]["mf_raw"] / 7.3**2, rel=1e-6)
+    assert ratios[7.3]["mf"] == pytest.approx(ratios[1.0]["mf"] / 7.3**2, rel=1e-6)
 
 
 def test_reference_curves_stay_inside_the_data_and_repeat_under_a_seed():
