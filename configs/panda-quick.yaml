@@ -44,10 +44,9 @@ calibration:
   threshold: quantile
   threshold_quantile: 0.999
 stream:
-  # the paper's rule: max MF > τ. geoal's curve-level rules flagged the demonstrated transition
-  # after it had been learned (stretch 4 of 4 rounds after a request on panda-quick, seeds 0–2,
-  # float32), which would ask again up to the round limit; mf agreed with the contact oracle on
-  # 7 of 7 decisions (docs/reports/decisions.md)
+  # the paper's rule: max MF > τ. geoal's stretch flagged a transition already learned without
+  # contact (panda-quick seed 2, float32), which would ask again up to the round limit; mf agreed
+  # with the contact oracle on 7 of 7 decisions, seeds 0–2 (docs/reports/decisions.md)
   decision: mf
   rounds: 2
   demo_frames: 4001     # the transition: 4 s at 1 kHz (2 s exceeds Franka's joint velocity limits)
