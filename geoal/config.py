@@ -156,6 +156,12 @@ class TrainConfig(Strict):
     Not in the paper: training the RBF head from step 0 collapses (see geoal.model.training)."""
     rbf_steps: PositiveInt = 1000
     """Phase 2 steps with the RBF precision head (trained as ``rbf_phase`` says)."""
+    steps_scale: Literal["fixed", "data"] = "fixed"
+    """How a retraining on grown data sets its step budget. ``fixed``: ``warmup_steps`` and
+    ``rbf_steps`` in every round (the paper's retraining). ``data``: both multiplied by N / N₀,
+    N the round's training points and N₀ the initial data set's, so every round trains the same
+    number of epochs (a deviation: the stream loop's demonstrations grow the data by a fifth or
+    more per round; the pool's few points change the budget by under 3 %)."""
     rbf_phase: Literal["joint", "variance"] = "joint"
     """What phase 2 trains: ``joint`` — the RBF weights with the encoder and decoder mean (the
     paper's joint update); ``variance`` — the RBF weights only, encoder and decoder mean frozen

@@ -30,8 +30,9 @@ class Fit:
     """The calibrated RBF variance scale α (eq. upal; `geoal.model.calibrate_alpha`)."""
     metrics: dict[str, float]
     """The round's other scalars: train_neg_bound, train_recon_mse, alpha_residual, n_train,
-    train_seconds, attempts, training_failed, restart_kept, tau_mean_std (the paper's τ over
-    all training latents, whatever rule gave tau; a pool round prepends its test errors)."""
+    train_steps (both phases' steps, `scaled_steps`), train_seconds, attempts, training_failed,
+    restart_kept, tau_mean_std (the paper's τ over all training latents, whatever rule gave
+    tau; a pool round prepends its test errors)."""
 
     def record(self) -> dict[str, float]:
         """Every scalar of the fit, τ and α first: what metrics.json and rounds.csv hold."""
@@ -49,8 +50,10 @@ def fit(cfg: ExperimentConfig, x: torch.Tensor, seed: int, init: IWAE | None = N
     """Train on ``x`` (N, D) from ``seed`` (or warm-started from ``init``), calibrate α, τ.
 
     ``n_initial``: the first rows of ``x`` that are the initial data set (the rest are
-    demonstrations); ``calibration.threshold_data: initial`` computes τ over those only."""
-    result = train_iwae(cfg, x, seed=seed, init=init)
+    demonstrations); ``calibration.threshold_data: initial`` computes τ over those only, and
+    ``train.steps_scale: data`` scales the step budget by len(x) / n_initial."""
+    run = scaled_steps(cfg, len(x), n_initial)
+    result = train_iwae(run, x, seed=seed, init=init)
     z = result.model.encoder_means(x)  # (N, d)
     calib = calibrate_alpha(result.model, z, cfg.calibration)
     model = with_alpha(result.model, calib.alpha)
@@ -62,12 +65,28 @@ def fit(cfg: ExperimentConfig, x: torch.Tensor, seed: int, init: IWAE | None = N
         "tau_mean_std": tau_mean_std,
         "alpha_residual": calib.residual,
         "n_train": float(len(z)),
+        "train_steps": float(run.train.warmup_steps + run.train.rbf_steps),
         "train_seconds": result.seconds,
         "attempts": float(result.attempts),
         "training_failed": float(result.failed),
         "restart_kept": float(result.restart),
     }
     return Fit(model, z, tau, calib.alpha, metrics)
+
+
+def scaled_steps(cfg: ExperimentConfig, n: int, n_initial: int | None) -> ExperimentConfig:
+    """``cfg`` with the step budget of a training on ``n`` points, of which the first
+    ``n_initial`` are the initial data: unchanged under ``train.steps_scale: fixed`` or without
+    ``n_initial``; under ``data`` (a deviation, named in `geoal.config.TrainConfig.steps_scale`)
+    ``warmup_steps`` and ``rbf_steps`` times n / n_initial, rounded, so every round trains as
+    many epochs as round 0."""
+    t = cfg.train
+    if t.steps_scale == "fixed" or not n_initial or n == n_initial:
+        return cfg
+    f = n / n_initial
+    train = t.model_copy(update={"warmup_steps": round(t.warmup_steps * f),
+                                 "rbf_steps": max(1, round(t.rbf_steps * f))})
+    return cfg.model_copy(update={"train": train})
 
 
 @torch.no_grad()

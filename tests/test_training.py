@@ -167,3 +167,17 @@ def test_restarts_keep_the_training_with_the_highest_bound(toy_data):
     assert training_bound(single.model, x, cfg.train.n_importance, 3) == pytest.approx(
         result.restart_bounds[0], rel=1e-6)
     assert single.restart == 0 and len(single.restart_bounds) == 1
+
+
+def test_steps_scale_data_keeps_the_epochs_of_round_zero(toy_data):
+    from geoal.fit import fit, scaled_steps
+
+    base = tiny_config(warmup_steps=30, rbf_steps=20, max_retries=0)
+    cfg = base.model_copy(update={"train": base.train.model_copy(update={"steps_scale": "data"})})
+    grown = scaled_steps(cfg, 1500, 1000)
+    assert (grown.train.warmup_steps, grown.train.rbf_steps) == (45, 30)
+    assert scaled_steps(cfg, 1000, 1000) is cfg and scaled_steps(cfg, 1500, None) is cfg
+    assert scaled_steps(base, 1500, 1000) is base  # fixed: the paper's budget in every round
+    x = torch.as_tensor(toy_data.train[:750])
+    done = fit(cfg, x, seed=0, n_initial=500)
+    assert done.metrics["train_steps"] == 75.0  # (30 + 20) × 750 / 500
