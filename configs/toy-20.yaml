@@ -1,6 +1,6 @@
 # configs/toy.yaml with 20 seeds instead of 5: enough paired lanes for the paired
-# test of MF's AUC advantage over random and max-entropy. 20 × (1 + 5 × 7) = 720 trainings from
-# scratch, about 4 × configs/toy.yaml's time.
+# test of MF's AUC advantage over random and max-entropy. 20 × (1 + 7 × 7) = 1 000 trainings from
+# scratch, 4 × configs/toy.yaml's: ≈ 10 h in float32 on a 2-core AMD EPYC (37 s a training).
 name: toy-20
 seed: 0
 torch_threads: 2
@@ -24,7 +24,10 @@ train:
   warmup_steps: 600
   rbf_steps: 600
 acquisition:
-  strategies: [mf, max_entropy, random, max_loss, mf_diverse]
+  # mf_loss: mf's and max_loss's rankings interleaved (each fills the region the other
+  # leaves: the transition, the missing arc); mf_kcentre: a batch spread by k-centre
+  # over the top 3k MF points (docs/reports/toy.md)
+  strategies: [mf, max_entropy, random, max_loss, mf_diverse, mf_loss, mf_kcentre]
   seeds: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19]
   k: 10
   rounds: 7

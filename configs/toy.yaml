@@ -1,6 +1,7 @@
 # The illustrative experiment (paper Section toy_experiment, appendix table "toy"): pool-based
-# active learning, all five strategies, five seeds, k = 10 points per round, 7 rounds.
-# `geoal run configs/toy.yaml` — about an hour on 2 CPU cores (docs/reports/toy.md).
+# active learning, seven strategies, five seeds, k = 10 points per round, 7 rounds: 5 × (1 + 7 × 7)
+# = 250 trainings. `geoal run configs/toy.yaml` — ≈ 40 min on 2 cores with native bf16 (8.6 s a
+# training), ≈ 2.6 h in float32 on a 2-core AMD EPYC (37 s a training; docs/reports/toy.md).
 name: toy
 seed: 0
 torch_threads: 2
@@ -24,7 +25,10 @@ train:
   warmup_steps: 600
   rbf_steps: 600
 acquisition:
-  strategies: [mf, max_entropy, random, max_loss, mf_diverse]
+  # mf_loss: mf's and max_loss's rankings interleaved (each fills the region the other
+  # leaves: the transition, the missing arc); mf_kcentre: a batch spread by k-centre
+  # over the top 3k MF points (docs/reports/toy.md)
+  strategies: [mf, max_entropy, random, max_loss, mf_diverse, mf_loss, mf_kcentre]
   seeds: [0, 1, 2, 3, 4]
   k: 10
   rounds: 7

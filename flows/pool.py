@@ -105,8 +105,9 @@ def lane_task(config: ExperimentConfig, lane: Lane, round0: str, folder: str, da
         tracker.log_curves(run_id, rounds, report.ERROR)  # for `geoal compare`, one query
         for name in ("acquired.csv", "rounds.csv"):
             tracker.log_file(run_id, Path(folder) / name)
-        final, _ = load_model(Path(folder) / round_name(cfg.acquisition.rounds) / "model.pt")
-        tracker.log_model(run_id, final, FINAL_MODEL, dataset.test[:5], step=cfg.acquisition.rounds)
+        last = int(rounds["round"].max())  # R, or the round a stopping rule ended the lane at
+        final, _ = load_model(Path(folder if last else round0) / round_name(last) / "model.pt")
+        tracker.log_model(run_id, final, FINAL_MODEL, dataset.test[:5], step=last)
     except BaseException as exc:
         tracker.end(run_id, end_status(exc))
         raise

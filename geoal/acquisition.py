@@ -204,6 +204,86 @@ class DiverseMagnificationFactor(MagnificationFactor):
         return idx, scores[idx]
 
 
+@register("mf_loss")
+class RankFusion(Strategy):
+    """The rankings of several strategies, interleaved (beyond the paper): a round's picks go
+    in turn to each member's best point not picked yet, so each member's region gets its share.
+
+    The default members are the paper's two sources of error in their two strategies: ``mf``
+    (model sensitivity — where the mean changes abruptly, the toy's transition) and
+    ``max_loss`` (where the data are missing, the toy's arc): each fills its own region and
+    leaves the other's alone (docs/reports/toy.md). Scores are ranks, so the members' scales
+    never meet. ``score`` is the best member rank as a fraction of the scored set (1 = some
+    member's top point); a selection interleaves the members' orders exactly.
+    """
+
+    class Params(Strict):
+        members: Annotated[tuple[str, ...], Field(min_length=2, strict=False)] = ("mf", "max_loss")
+        """The registered strategies whose rankings are interleaved, first member first."""
+
+    def __init__(self, params: Strict | None = None):
+        super().__init__(params)
+        self.members = [get_strategy(name) for name in self.params.members]
+
+    def _orders(self, model, x, generator) -> list[torch.Tensor]:
+        """Each member's ranking of ``x`` (N, D): indices, best first (ties: lower index)."""
+        return [torch.argsort(score_all(m, model, x, generator), descending=True, stable=True)
+                for m in self.members]
+
+    def score(self, model, x, generator):
+        n = len(x)
+        best = torch.zeros(n, dtype=torch.float64)
+        for order in self._orders(model, x, generator):
+            rank = torch.empty(n, dtype=torch.float64)
+            rank[order] = 1.0 - torch.arange(n, dtype=torch.float64) / n  # (N,) 1 = top
+            best = torch.maximum(best, rank)
+        return best
+
+    def select(self, model, x, k, generator):
+        orders = [o.tolist() for o in self._orders(model, x, generator)]
+        taken: list[int] = []
+        seen: set[int] = set()
+        heads = [0] * len(orders)
+        while len(taken) < min(k, len(x)):
+            for m, order in enumerate(orders):  # one pick per member in turn
+                while heads[m] < len(order) and order[heads[m]] in seen:
+                    heads[m] += 1
+                if heads[m] < len(order) and len(taken) < k:
+                    taken.append(order[heads[m]])
+                    seen.add(order[heads[m]])
+        idx = torch.tensor(taken, dtype=torch.long)
+        return idx, self.score(model, x, generator)[idx]
+
+
+@register("mf_kcentre")
+class KCentreMagnificationFactor(MagnificationFactor):
+    """MF, spread along the high-MF set (beyond the paper): the candidates are the
+    ``candidates × k`` pool points of highest MF; the first pick is the highest, and each next
+    one the candidate farthest (in latent space, z = m(x)) from every pick so far — greedy
+    k-centre, ties by MF. Unlike ``mf_diverse`` no pick leaves the candidate set, so the batch
+    stays where MF is high and does not pile up in one spot of it."""
+
+    class Params(Strict):
+        candidates: Annotated[int, Field(gt=0)] = 3
+        """The candidates are the top ``candidates × k`` pool points by MF (1: plain ``mf``)."""
+
+    def select(self, model, x, k, generator):
+        scores = score_all(self, model, x, generator)
+        order = torch.argsort(scores, descending=True, stable=True)
+        cand = order[: self.params.candidates * k]  # (C,) best MF first
+        with torch.no_grad():
+            z = model.encoder_means(x[cand]).to(torch.float64)  # (C, d)
+        picks = [0]
+        gap = (z - z[0]).norm(dim=-1)  # (C,) distance to the nearest pick
+        for _ in range(1, min(k, len(cand))):
+            gap[picks] = -1.0
+            nxt = int(torch.argmax(gap))  # the first of equal gaps: the higher MF
+            picks.append(nxt)
+            gap = torch.minimum(gap, (z - z[nxt]).norm(dim=-1))
+        idx = cand[torch.tensor(picks, dtype=torch.long)]
+        return idx, scores[idx]
+
+
 def get_strategy(spec: str | Mapping[str, object]) -> Strategy:
     """A strategy from its config entry: a registry name or ``module:attribute`` (a `Strategy`
     subclass or instance), alone or as a mapping ``{name: ..., <its parameters>}``.

@@ -271,15 +271,22 @@ class AcquisitionConfig(Strict):
     warm_start: bool = False
     """Initialise round r from round r-1's model and train only the RBF phase (not in the
     paper, which retrains from scratch: the default)."""
+    stop: Annotated[tuple[str | dict[str, object], ...], Field(strict=False)] = ()
+    """Stopping rules (`geoal.stopping.STOP_RULES`; not in the paper, whose loop runs all
+    ``rounds``): a lane ends without acquiring again after the first round any of them fires
+    on, e.g. ``[mf]`` (no pool point above τ) or ``[{name: plateau, rounds: 2}, {name: budget,
+    labels: 40}]``. Empty: every lane runs all rounds, so strategies compare round by round."""
 
-    @field_validator("strategies", mode="after")
+    @field_validator("strategies", "stop", mode="after")
     @classmethod
-    def _specs(cls, specs: tuple) -> tuple:
+    def _specs(cls, specs: tuple, info) -> tuple:
+        what, example = (("a strategy", "{name: mf_diverse, radius: 0.1}") if info.field_name == "strategies"
+                         else ("a stopping rule", "{name: budget, labels: 40}"))
         for spec in specs:
             if isinstance(spec, dict) and not isinstance(spec.get("name"), str):
-                raise ValueError("a strategy given as a mapping needs a 'name', e.g. "
-                                 "{name: mf_diverse, radius: 0.1}")
-            check_name(spec if isinstance(spec, str) else spec["name"])  # it names lane folders
+                raise ValueError(f"{what} given as a mapping needs a 'name', e.g. {example}")
+            if info.field_name == "strategies":  # a strategy's name names lane folders
+                check_name(spec if isinstance(spec, str) else spec["name"])
         return specs
 
     @property

@@ -15,9 +15,10 @@ Files of a lane (`geoal.store.RunStore`), written in this order in every round:
     acquired.csv   one row per acquired point: round, strategy, seed, pool_index, score,
                    region (when the data have regions), x_0 … x_{D-1}
     rounds.csv     one row per finished round: round, strategy, seed, the test errors (overall
-                   and per region), the fit's metrics (`geoal.fit.Fit.metrics`) and
-                   round_seconds (the round's wall time in this lane; at round 0 only the
-                   acquisition, since the training is shared)
+                   and per region), the fit's metrics (`geoal.fit.Fit.metrics`), the pool's
+                   `pool_metrics`, round_seconds (the round's wall time in this lane; at
+                   round 0 only the acquisition, since the training is shared) and
+                   stopped_by (the stopping rule that ended the lane there, else empty)
 Resume (`LaneState.read`): rounds in rounds.csv are done; the round in progress reuses its
 saved fit and its acquired points if they were written, so nothing is trained or acquired twice.
 
@@ -41,8 +42,10 @@ from geoal.config import ExperimentConfig
 from geoal.data import Dataset
 from geoal.errors import CheckpointError, ConfigError
 from geoal.fit import Fit, check_centres, fit
+from geoal.geometry import log_magnification_factor
 from geoal.model import IWAE
 from geoal.seeding import derive_seed
+from geoal.stopping import StopRule, get_stop_rule
 from geoal.store import ACQUIRED, ROUNDS, RunStore
 
 log = logging.getLogger(__name__)
@@ -101,6 +104,13 @@ def check_run(cfg: ExperimentConfig, dataset: Dataset) -> None:
     Raises `ConfigError`."""
     for spec in cfg.acquisition.strategies:
         get_strategy(spec)
+    for spec in cfg.acquisition.stop:
+        rule = get_stop_rule(spec)
+        labels, k = getattr(rule.params, "labels", None), cfg.acquisition.k
+        if labels is not None and labels % k:
+            raise ConfigError(f"acquisition.stop: budget labels {labels} is not a multiple of "
+                              f"acquisition.k = {k}, so the lane would acquire past it; give "
+                              f"labels: {labels // k * k or k}")
     check_budget(cfg, dataset)
     check_centres(cfg, len(dataset.train))
 
@@ -121,6 +131,19 @@ def region_errors(model: IWAE, dataset: Dataset) -> dict[str, float]:
             if sel.any():
                 out[f"test_recon_error_{name}"] = float(sq[sel].mean())
     return out
+
+
+def pool_metrics(model: IWAE, dataset: Dataset, acquired: list[int]) -> dict[str, float]:
+    """What the stopping rules read of the pool points not acquired yet: their highest MF
+    (``pool_max_mf``, `geoal.stopping.MagnificationBelowThreshold`) and their mean negative IWAE
+    bound (``pool_neg_bound``, K = 5, noise from a fixed generator so rounds compare)."""
+    x = torch.as_tensor(dataset.pool[remaining(dataset, acquired)])
+    g = torch.Generator().manual_seed(0)
+    with torch.no_grad():
+        z = model.encoder_means(x)  # (P, d)
+        mf = torch.cat([log_magnification_factor(model.embedding, part).exp() for part in z.split(4096)])
+        bound = torch.cat([model.bound(part, 5, generator=g) for part in x.split(4096)])
+    return {"pool_max_mf": float(mf.max()), "pool_neg_bound": float(-bound.mean())}
 
 
 def fit_round(cfg: ExperimentConfig, dataset: Dataset, acquired: list[int], seed: int,
@@ -173,6 +196,8 @@ class LaneState:
     """Pool indices acquired in round ``round`` before an interruption (reused, not re-acquired)."""
     fit: Fit | None = None
     """The fit of round ``round − 1`` (the warm start of round ``round``), when known."""
+    stopped: bool = False
+    """True when a stopping rule ended the lane after round ``round − 1``."""
 
     @classmethod
     def read(cls, store: RunStore, lane: Lane, cfg: ExperimentConfig, dataset: Dataset,
@@ -190,12 +215,17 @@ class LaneState:
         prev = round_zero  # the warm start of the next round: needed only if one is left to run
         if 1 < start <= cfg.acquisition.rounds and cfg.acquisition.warm_start:
             prev = store.load_fit(start - 1, training_set(dataset, list(acquired[: -cfg.acquisition.k])))
-        return cls(start, tuple(int(i) for i in acquired), tuple(int(i) for i in pending), prev)
+        return cls(start, tuple(int(i) for i in acquired), tuple(int(i) for i in pending), prev,
+                   _stopped(done))
 
 
 def lane_round(cfg: ExperimentConfig, dataset: Dataset, strategy: Strategy, lane: Lane,
-               store: RunStore, state: LaneState, round_zero: Fit) -> tuple[dict[str, float], LaneState]:
-    """Run round ``state.round`` of a lane (module docstring); its metrics and the next state."""
+               store: RunStore, state: LaneState, round_zero: Fit,
+               rules: list[StopRule] | None = None) -> tuple[dict[str, float], LaneState]:
+    """Run round ``state.round`` of a lane (module docstring); its metrics and the next state.
+
+    ``rules``: the lane's stopping rules (`geoal.stopping`); when one fires on the history up
+    to this round, the round acquires nothing and names it in ``stopped_by``."""
     acq, r, t0 = cfg.acquisition, state.round, time.perf_counter()
     acquired = list(state.acquired)
     if r == 0:
@@ -204,19 +234,25 @@ def lane_round(cfg: ExperimentConfig, dataset: Dataset, strategy: Strategy, lane
         init = state.fit.model if acq.warm_start and state.fit is not None else None
         current, _ = store.fit_or_load(r, training_set(dataset, acquired), lambda: fit_round(
             cfg, dataset, acquired, round_seed(lane.seed, r), init))
+    row = {"round": r, "strategy": lane.strategy, "seed": lane.seed, **current.record(),
+           **pool_metrics(current.model, dataset, acquired)}
+    done = store.table(ROUNDS)
+    history = pd.DataFrame([row]) if done.empty else pd.concat([done, pd.DataFrame([row])],
+                                                               ignore_index=True)
+    stopped_by = next((rule.name for rule in rules or [] if r < acq.rounds and rule.stop(history)), "")
     idx: list[int] = list(state.pending)
-    if r < acq.rounds and not idx:
+    if r < acq.rounds and not idx and not stopped_by:
         gen = torch.Generator().manual_seed(derive_seed(lane.seed, "acquire", strategy.name, r))
         picks, scores = acquire(strategy, current.model, dataset, acquired, acq.k, gen)
         store.append(ACQUIRED, provenance(dataset, picks, scores, r, lane))
         idx = picks.tolist()
-    metrics = {**current.record(), "round_seconds": time.perf_counter() - t0}
-    store.append(ROUNDS, pd.DataFrame([{"round": r, "strategy": lane.strategy, "seed": lane.seed,
-                                          **metrics}]))
-    log.info("  %-12s seed %d round %d/%d: test error %.4g, τ %.3g, α %.3g, n_train %d",
+    row.update(round_seconds=time.perf_counter() - t0, stopped_by=stopped_by)
+    store.append(ROUNDS, pd.DataFrame([row]))
+    metrics = {k: v for k, v in row.items() if isinstance(v, float)}
+    log.info("  %-12s seed %d round %d/%d: test error %.4g, τ %.3g, α %.3g, n_train %d%s",
              lane.strategy, lane.seed, r, acq.rounds, metrics["test_recon_error"], metrics["tau"],
-             metrics["alpha"], metrics["n_train"])
-    return metrics, LaneState(r + 1, tuple(acquired + idx), (), current)
+             metrics["alpha"], metrics["n_train"], f", stopped by {stopped_by}" if stopped_by else "")
+    return metrics, LaneState(r + 1, tuple(acquired + idx), (), current, bool(stopped_by))
 
 
 def run_lane(cfg: ExperimentConfig, dataset: Dataset, strategy: Strategy, lane: Lane,
@@ -235,12 +271,14 @@ def run_lane(cfg: ExperimentConfig, dataset: Dataset, strategy: Strategy, lane: 
         CheckpointError: the lane's files belong to another lane or are inconsistent.
     """
     state = LaneState.read(store, lane, cfg, dataset, round_zero)
+    done = state.round > cfg.acquisition.rounds or state.stopped
     if state.round:
         log.info("  %-12s seed %d: rounds 0..%d done in an earlier flow run%s", lane.strategy,
-                 lane.seed, state.round - 1, "" if state.round > cfg.acquisition.rounds else ", continuing")
-    while state.round <= cfg.acquisition.rounds:
+                 lane.seed, state.round - 1, "" if done else ", continuing")
+    rules = [get_stop_rule(spec) for spec in cfg.acquisition.stop]
+    while state.round <= cfg.acquisition.rounds and not state.stopped:
         stop.check()
-        metrics, next_state = lane_round(cfg, dataset, strategy, lane, store, state, round_zero)
+        metrics, next_state = lane_round(cfg, dataset, strategy, lane, store, state, round_zero, rules)
         if on_round is not None:
             on_round(state.round, metrics)
         state = next_state
@@ -260,8 +298,20 @@ def _check_lane(store: RunStore, done: pd.DataFrame, got: pd.DataFrame, lane: La
     if len(done) and done["round"].tolist() != list(range(len(done))):
         raise bad("rounds.csv does not list rounds 0, 1, … in order")
     counts = got.groupby("round").size().to_dict() if len(got) else {}
-    full = range(min(len(done), rounds))
+    stopped = _stopped(done)
+    full = range(min(len(done) - int(stopped), rounds))
+    if stopped and (counts.get(len(done) - 1) or any(r >= len(done) for r in counts)):
+        raise bad("acquired.csv holds points of rounds after the lane stopped")
     if (any(counts.get(r) != k for r in full)
             or any(r not in full and (r != len(done) or c != k) for r, c in counts.items())
             or (len(got) and not got["pool_index"].is_unique)):
         raise bad(f"acquired.csv does not hold k = {k} distinct points per finished round")
+
+
+def _stopped(done: pd.DataFrame) -> bool:
+    """Whether rounds.csv ``done`` ends with a round a stopping rule ended the lane after (an
+    empty ``stopped_by`` reads back as NaN)."""
+    if not len(done) or "stopped_by" not in done:
+        return False
+    last = done["stopped_by"].iloc[-1]
+    return isinstance(last, str) and last != ""

@@ -9,6 +9,11 @@ AUC is the trapezoidal area under the error-vs-round curve divided by R (the cur
 height), so it is on the error's scale. A paired ratio is computed per seed (strategy A and B of
 the same seed share round 0 and every round's training seed) and summarised by the geometric
 mean and the standard deviation of its log over seeds, with the number of seeds A wins.
+
+A lane a stopping rule ended early (``stopped_by``, `geoal.stopping`) keeps its last model: its
+curve is carried at its last error to the table's last round, so its AUC compares with full
+lanes'. `stopping` judges full lanes after the fact: where each rule would have stopped, the
+labels it would have used and the error it would have reached.
 """
 
 from __future__ import annotations
@@ -33,16 +38,57 @@ def error_columns(rounds: pd.DataFrame) -> list[str]:
 
 
 def lane_summary(rounds: pd.DataFrame) -> pd.DataFrame:
-    """Per (strategy, seed): final error and AUC of every error column."""
+    """Per (strategy, seed): the rounds run, final error and AUC of every error column (a lane
+    that stopped early carried to the table's last round), and with ``n_train`` the labels
+    acquired."""
     rows = []
+    last = int(rounds["round"].max())
     ordered = rounds.sort_values("round", kind="stable")  # lanes keep their order of appearance
     for (strategy, seed), lane in ordered.groupby(["strategy", "seed"], sort=False):
         row = {"strategy": strategy, "seed": seed, "rounds": int(lane["round"].max())}
         for col in error_columns(rounds):
             suffix = col.removeprefix(ERROR)
-            row[f"final{suffix}"] = float(lane[col].iloc[-1])
-            row[f"auc{suffix}"] = auc(lane[col].to_numpy())
+            errors = lane[col].to_numpy()
+            row[f"final{suffix}"] = float(errors[-1])
+            row[f"auc{suffix}"] = auc(np.pad(errors, (0, last - row["rounds"]), mode="edge"))
+        if "n_train" in lane:
+            row["labels"] = int(lane["n_train"].iloc[-1] - lane["n_train"].iloc[0])
         rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def stopping(rounds: pd.DataFrame, rules: list | None = None) -> pd.DataFrame:
+    """Each stopping rule judged on the lanes after the fact (`geoal.stopping.first_stop`): per
+    strategy and rule, the lanes it stops early, the mean round it stops at (R where it does
+    not), the labels used against all R rounds', and the error reached against round R's
+    (geometric mean over lanes of error at the stop / error at R).
+
+    Args:
+        rounds: rounds.csv of full lanes, with the columns the rules read.
+        rules: `geoal.stopping.StopRule` instances; None: every built-in rule, default
+            parameters.
+    """
+    from geoal.stopping import STOP_RULES, first_stop, get_stop_rule
+
+    rules = rules if rules is not None else [get_stop_rule(name) for name in STOP_RULES]
+    rows = []
+    ordered = rounds.sort_values("round", kind="stable")
+    for rule in rules:
+        per: dict[str, list] = {}
+        for (strategy, _), lane in ordered.groupby(["strategy", "seed"], sort=False):
+            lane = lane.reset_index(drop=True)
+            r = first_stop(rule, lane)
+            at = len(lane) - 1 if r is None else r
+            labels = lane["n_train"] - lane["n_train"].iloc[0]
+            per.setdefault(strategy, []).append(
+                (r is not None, at, labels.iloc[at], labels.iloc[-1],
+                 lane[ERROR].iloc[at] / lane[ERROR].iloc[-1]))
+        for strategy, items in per.items():
+            a = np.array(items, dtype=float)
+            rows.append({"rule": rule.name, "strategy": strategy, "lanes": len(a),
+                         "stopped early": int(a[:, 0].sum()), "stop round": a[:, 1].mean(),
+                         "labels": a[:, 2].mean(), "labels, all rounds": a[:, 3].mean(),
+                         "error / error at R": float(np.exp(np.log(a[:, 4]).mean()))})
     return pd.DataFrame(rows)
 
 
@@ -68,7 +114,8 @@ def paired(lanes: pd.DataFrame, a: str, b: str, column: str = "auc") -> dict[str
 
 def comparison(rounds: pd.DataFrame, baseline: str = "random") -> pd.DataFrame:
     """Per strategy: seeds, final error and AUC (mean, std over seeds), per-region means of both,
-    and the paired AUC and final-error ratios to ``baseline`` (geometric mean over seeds)."""
+    the rounds run and labels used when a stopping rule ended lanes early, and the paired AUC
+    and final-error ratios to ``baseline`` (geometric mean over seeds)."""
     lanes = lane_summary(rounds)
     regions = [c for c in lanes.columns if c.startswith(("auc_", "final_"))]
     rows = []
@@ -83,6 +130,9 @@ def comparison(rounds: pd.DataFrame, baseline: str = "random") -> pd.DataFrame:
         }
         for col in regions:
             row[f"{col}_mean"] = group[col].mean()
+        if "stopped_by" in rounds and rounds["stopped_by"].fillna("").astype(str).str.len().any():
+            row["rounds_mean"] = group["rounds"].mean()  # a stopping rule ended some lanes early
+            row["labels_mean"] = group["labels"].mean()
         if baseline in set(lanes["strategy"]):
             pa = paired(lanes, strategy, baseline, "auc")
             pf = paired(lanes, strategy, baseline, "final")
@@ -238,10 +288,11 @@ def pick_regions(acquired: pd.DataFrame) -> pd.DataFrame:
 
 
 SUMMARY = ("strategy", "seeds", "final_mean", "final_std", "auc_mean", "auc_std",
-           "auc_ratio_random", "wins_random")
+           "auc_ratio_random", "wins_random", "rounds_mean", "labels_mean")
 """The comparison's columns a run prints, its parent run's description and Prefect artifact."""
 COLUMNS = ("strategy", "seeds", "final_mean", "final_std", "auc_mean", "auc_std",
-           "auc_ratio_random", "auc_log_ratio_std_random", "final_ratio_random", "wins_random")
+           "auc_ratio_random", "auc_log_ratio_std_random", "final_ratio_random", "wins_random",
+           "rounds_mean", "labels_mean")
 """The comparison's columns in the full report (`render_report`)."""
 ACROSS_RUNS = ("strategy", "runs", "lanes", "final_mean", "final_std", "auc_mean", "auc_std",
                "auc_ratio_random", "final_ratio_random", "wins_random")
@@ -249,17 +300,19 @@ ACROSS_RUNS = ("strategy", "runs", "lanes", "final_mean", "final_std", "auc_mean
 
 
 def render_report(rounds: pd.DataFrame, acquired: pd.DataFrame | None = None) -> str:
-    """Markdown: the comparison, per-region finals and AUCs, where the picks landed, and the
-    pairwise AUC ratios."""
+    """Markdown: the comparison, per-region finals and AUCs, where the picks landed, the
+    pairwise AUC ratios and, where the rounds carry the pool's metrics, `stopping`."""
     table = comparison(rounds)
     main = list(COLUMNS)
     region = ["strategy"] + [c for c in table.columns if c.endswith("_mean")
                              and c.startswith(("auc_", "final_")) and c not in main]
     picks = pick_regions(acquired) if acquired is not None else pd.DataFrame()
+    stops = stopping(rounds) if {"pool_max_mf", "pool_neg_bound"} <= set(rounds) else pd.DataFrame()
     parts = [markdown(table[[c for c in main if c in table]]),
              markdown(table[region]) if len(region) > 1 else "",
              markdown(picks, digits=2) if not picks.empty else "",
-             markdown(pairwise(rounds))]
+             markdown(pairwise(rounds)),
+             markdown(stops, digits=3) if not stops.empty else ""]
     return "\n\n".join(p for p in parts if p) + "\n"
 
 

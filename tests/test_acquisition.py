@@ -144,6 +144,51 @@ def test_mf_diverse_spreads_picks_that_mf_clusters(model):
     assert len(set(thin.tolist())) == k and torch.all(thin_scores > 0)
 
 
+def test_mf_loss_interleaves_the_mf_and_loss_rankings_exactly(model, pool):
+    # closed forms: MF from model.mf, the loss −bound = ‖x‖²; one pick from each in turn
+    by_mf = np.argsort(-model.mf(pool.numpy()), kind="stable").tolist()
+    by_loss = np.argsort(-pool.double().pow(2).sum(-1).numpy(), kind="stable").tolist()
+    expected: list[int] = []
+    heads = [0, 0]
+    while len(expected) < 9:
+        for m, order in enumerate((by_mf, by_loss)):
+            while order[heads[m]] in expected:
+                heads[m] += 1
+            if len(expected) < 9:
+                expected.append(order[heads[m]])
+    fused = get_strategy("mf_loss")
+    idx, scores = fused.select(model, pool, 9, gen())
+    assert idx.tolist() == expected
+    assert set(idx.tolist()) & set(by_mf[:5]) and set(idx.tolist()) & set(by_loss[:4])
+    top = score_all(fused, model, pool, gen())  # a member's best point ranks 1
+    assert top[by_mf[0]] == 1.0 and top[by_loss[0]] == 1.0 and torch.all(scores > 0.98)
+    with pytest.raises(ConfigError, match="unknown strategy 'nope'"):
+        get_strategy({"name": "mf_loss", "members": ["mf", "nope"]})
+
+
+def test_mf_kcentre_spreads_over_the_high_mf_set_without_leaving_it(model):
+    # two high-MF blobs, one of 12 points at the top, one of 20 just below: plain MF takes
+    # every pick from the first; k-centre over the top 3k takes both, and nothing outside them
+    hot = torch.tensor([3.0, 0.0]) + 0.02 * torch.randn(12, 2, generator=gen(2))
+    warm = torch.tensor([2.8, 2.0]) + 0.02 * torch.randn(20, 2, generator=gen(3))
+    rest = torch.rand(300, 2, generator=gen(4)) * 4 - 2
+    x = torch.cat([hot, warm, rest])
+    k = 8
+    order = torch.argsort(score_all(get_strategy("mf"), model, x, gen()), descending=True,
+                          stable=True)
+    assert set(order[:k].tolist()) <= set(range(12)) and set(order[:3 * k].tolist()) <= set(range(32))
+    plain, _ = get_strategy("mf").select(model, x, k, gen())
+    spread, scores = get_strategy({"name": "mf_kcentre", "candidates": 3}).select(model, x, k, gen())
+    assert spread[0] == plain[0]  # the highest MF first
+    assert set(spread.tolist()) <= set(order[: 3 * k].tolist())  # never below the candidates
+    assert (spread >= 12).any() and (spread < 12).any()  # both blobs
+    d = torch.cdist(x[spread], x[spread])[~torch.eye(k, dtype=bool)].min()
+    assert d > torch.cdist(x[plain], x[plain])[~torch.eye(k, dtype=bool)].min()
+    same, _ = get_strategy({"name": "mf_kcentre", "candidates": 1}).select(model, x, k, gen())
+    assert set(same.tolist()) == set(plain.tolist()) and len(set(spread.tolist())) == k
+    np.testing.assert_allclose(scores.numpy(), model.mf(x[spread].numpy()), rtol=1e-9)
+
+
 def test_registry_names_and_user_strategies(tmp_path, monkeypatch, model, pool):
     assert {"mf", "max_entropy", "random", "max_loss", "mf_diverse"} <= set(STRATEGIES)
     with pytest.raises(ConfigError, match="unknown strategy 'nope'; known: max_entropy"):

@@ -83,7 +83,8 @@ def test_overrides_are_typed(tmp_path):
 def test_data_path_override_switches_to_a_users_npz(tmp_path):
     cfg = load_config("configs/toy.yaml", ["data.path=mine.npz", "acquisition.k=5"])
     assert cfg.data.kind == "npz" and cfg.data.path == "mine.npz" and cfg.acquisition.k == 5
-    assert cfg.acquisition.strategies == ("mf", "max_entropy", "random", "max_loss", "mf_diverse")
+    assert cfg.acquisition.strategies == ("mf", "max_entropy", "random", "max_loss", "mf_diverse",
+                                         "mf_loss", "mf_kcentre")
 
 
 def test_model_x_dim_defaults_to_the_datas_columns(tmp_path):
