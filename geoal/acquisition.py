@@ -20,7 +20,7 @@ from collections.abc import Mapping
 from typing import Annotated
 
 import torch
-from pydantic import Field, ValidationError
+from pydantic import Field, ValidationError, field_validator
 
 from geoal.config import Strict, one_line
 from geoal.errors import ConfigError
@@ -219,7 +219,17 @@ class RankFusion(Strategy):
 
     class Params(Strict):
         members: Annotated[tuple[str, ...], Field(min_length=2, strict=False)] = ("mf", "max_loss")
-        """The registered strategies whose rankings are interleaved, first member first."""
+        """The registered strategies whose rankings are interleaved, first member first
+        (distinct, none of them a fusion)."""
+
+        @field_validator("members", mode="after")
+        @classmethod
+        def _distinct(cls, members: tuple[str, ...]) -> tuple[str, ...]:
+            if len(set(members)) != len(members):
+                raise ValueError("members must be distinct strategies, e.g. [mf, max_loss]")
+            if any(STRATEGIES.get(m) is RankFusion for m in members):
+                raise ValueError("members cannot be a rank fusion themselves")
+            return members
 
     def __init__(self, params: Strict | None = None):
         super().__init__(params)

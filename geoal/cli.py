@@ -39,7 +39,7 @@ from geoal import prefect_api, report, settings, stop
 from geoal.config_loader import load_config
 from geoal.errors import ConfigError, GeoalError, ServerError
 from geoal.experiments import PoolExperiment, experiment
-from geoal.tracking import check_store
+from geoal.tracking import check_model_name, check_store
 
 # geoal.runs and geoal.store import torch and Lightning (≈ 4 s): imported where a command needs
 # them, so that `geoal compare` and `geoal ui` start fast.
@@ -96,6 +96,8 @@ def _check(cfg, fresh: bool, other_version: str = "refuse") -> None:
 
     machine.resolve_device(cfg.device)
     experiment(cfg).check()
+    if cfg.runner.kind == "dask" and cfg.runner.address:
+        check_scheduler(cfg.runner.address)
     uri = settings.mlflow_tracking_uri()
     check_store(uri)
     runtime = machine.resolved(cfg)  # the first run on a machine measures its precision here
@@ -103,6 +105,33 @@ def _check(cfg, fresh: bool, other_version: str = "refuse") -> None:
     if not fresh and (earlier := runs.precheck(root, runs.run_key(cfg), uri, other_version,
                                                runtime)):
         log.info("continuing the unfinished run in %s (--fresh starts a new one)", earlier)
+
+
+def check_scheduler(address: str, timeout: float = 3.0) -> None:
+    """A Dask scheduler must listen at ``address`` (``tcp://host:port``) before a run is
+    started on it: a TCP connection within ``timeout`` seconds.
+
+    Raises:
+        ConfigError: a malformed address, or nothing listening there (one line, the fix).
+    """
+    import socket
+    from urllib.parse import urlparse
+
+    parsed = urlparse(address if "://" in address else f"tcp://{address}")
+    try:
+        host, port = parsed.hostname, parsed.port
+    except ValueError:
+        host = port = None
+    if parsed.scheme not in ("tcp", "tls") or not host or not port:
+        raise ConfigError(f"runner.address {address!r}: not a Dask scheduler address; give "
+                          "tcp://HOST:PORT, e.g. --dask-address tcp://127.0.0.1:8786")
+    try:
+        with socket.create_connection((host, port), timeout=timeout):
+            pass
+    except OSError as err:
+        raise ConfigError(f"runner.address {address}: no Dask scheduler answers there "
+                          f"({err.strerror or err}); start one (dask scheduler --port {port}) or "
+                          "drop --dask-address to run on a LocalCluster") from None
 
 
 def _flow(cfg):
@@ -136,6 +165,8 @@ def _run(args: argparse.Namespace) -> int:
         raise ConfigError("run: --fresh starts a new run and --resume-other-version continues one; "
                           "give one of them")
     other_version = "continue" if args.resume_other_version else "refuse"
+    if args.register is not None:
+        check_model_name(args.register)
     _check(cfg, args.fresh, other_version)
     with contextlib.ExitStack() as stack:
         if not os.environ.get("PREFECT_API_URL"):  # before Prefect is imported (_flow)

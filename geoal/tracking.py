@@ -34,7 +34,7 @@ from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 
 from geoal import settings
-from geoal.errors import TrackingError
+from geoal.errors import ConfigError, TrackingError
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
@@ -149,6 +149,23 @@ def check_store(uri: str, timeout: float = 5.0) -> None:
             raise TrackingError(
                 f"MLflow tracking URI {uri}: cannot write under {existing} ({err.strerror}); "
                 "point MLFLOW_TRACKING_URI at a writable sqlite:///…/mlflow.db") from None
+
+
+def check_model_name(name: str) -> None:
+    """A registered-model name MLflow takes (non-empty, no '/' or ':', no '..' path parts),
+    checked before a run trains what it would register.
+
+    Raises:
+        ConfigError: one line naming the name and the fix.
+    """
+    from mlflow.exceptions import MlflowException
+    from mlflow.utils.validation import _validate_model_name
+
+    try:
+        _validate_model_name(name)
+    except MlflowException as err:
+        raise ConfigError(f"--register {name!r}: not a registered-model name MLflow takes "
+                          f"({err.message}); give a name such as --register toy-best") from None
 
 
 def client(uri: str) -> MlflowClient:

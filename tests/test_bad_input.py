@@ -84,6 +84,19 @@ CASES = {
         t, **{k: np.zeros((n, 3), np.float32) for k, n in (("train", 50), ("test", 20), ("pool", 40))}),
         "--set", "model.x_dim=2"], "but model.x_dim = 2; set --set model.x_dim=3"),
     "unknown precision": (lambda t: ["--set", "train.precision=fp8"], "train.precision: Input should be"),
+    "no scheduler at the address": (lambda t: ["--dask-address", "tcp://127.0.0.1:1"],
+                                    "runner.address tcp://127.0.0.1:1: no Dask scheduler answers"),
+    "not a scheduler address": (lambda t: ["--dask-address", "127.0.0.1"],
+                                "not a Dask scheduler address; give tcp://HOST:PORT"),
+    "empty registered-model name": (lambda t: ["--register", ""], "--register '': not a registered"),
+    "registered-model name with a slash": (lambda t: ["--register", "a/b"], "cannot contain '/'"),
+    "unknown stopping rule": (lambda t: ["--set", "acquisition.stop=[never]"],
+                              "acquisition.stop: unknown stopping rule 'never'"),
+    "label budget between rounds": (lambda t: ["--set", "acquisition.stop=[{name: budget, labels: 15}]"],
+                                    "labels 15 is not a multiple of acquisition.k = 10"),
+    "rank fusion of one strategy twice": (
+        lambda t: ["--set", "acquisition.strategies=[{name: mf_loss, members: [mf, mf]}]"],
+        "members must be distinct"),
 }
 if not torch.cuda.is_available():  # this machine and CI: asking for CUDA is a one-line error
     CASES["no CUDA device"] = (lambda t: ["--set", "device=cuda"], "device: cuda, but torch sees no CUDA")
