@@ -4,6 +4,8 @@ ended)."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -118,3 +120,28 @@ def test_a_budget_that_is_not_a_multiple_of_k_is_refused(toy_data):
         k=10, rounds=3, stop=({"name": "budget", "labels": 25},))})
     with pytest.raises(ConfigError, match="labels 25 is not a multiple of acquisition.k = 10"):
         check_run(cfg, toy_data)
+
+
+def test_the_pool_flow_ends_lanes_at_their_budget_and_says_so_in_mlflow(prefect_api, tmp_path,
+                                                                         sqlite_store):
+    from flows.pool import pool_active_learning
+    from geoal.tracking import DESCRIPTION, Tracker
+
+    cfg = tiny_config(warmup_steps=40, rbf_steps=40, max_retries=0).model_copy(update={
+        "name": "stopping",
+        "data": Toy.Data(n_train=400, n_test=200, n_pool=200),
+        "acquisition": AcquisitionConfig(strategies=("mf_loss", "mf_kcentre"), k=4, rounds=3,
+                                         stop=({"name": "budget", "labels": 4},))})
+    uri = sqlite_store(tmp_path / "mlflow.db")
+    result = pool_active_learning(cfg, uri=uri, outputs=str(tmp_path / "out"))
+    tracker = Tracker(cfg.name, uri)
+    children = tracker.children(result.parent_run_id)
+    assert sorted(r.data.tags["strategy"] for r in children) == ["mf_kcentre", "mf_loss"]
+    for run in children:
+        assert run.info.status == "FINISHED"
+        assert [s for s, _ in tracker.metric_history(run.info.run_id, "n_train")] == [0, 1]
+        assert [v for _, v in tracker.metric_history(run.info.run_id, "n_train")] == [400, 404]
+    rounds = pd.read_csv(Path(result.out) / "rounds.csv")
+    assert rounds.groupby("strategy")["stopped_by"].last().tolist() == ["budget", "budget"]
+    description = tracker.client.get_run(result.parent_run_id).data.tags[DESCRIPTION]
+    assert "rounds_mean" in description and "labels_mean" in description
