@@ -218,7 +218,9 @@ def _run_lanes(cfg: ExperimentConfig, uri: str, run, keys: list[Lane]) -> None:
 
 
 def best_lane(rounds: pd.DataFrame) -> str:
-    """The lane (``<strategy>-seed<s>``) with the lowest final test error; ties: first listed."""
-    last = rounds[rounds["round"] == rounds["round"].max()].reset_index(drop=True)
+    """The lane (``<strategy>-seed<s>``) with the lowest final test error (a lane a stopping
+    rule ended: its last round's); ties: first listed."""
+    last = (rounds.sort_values("round", kind="stable")
+            .groupby(["strategy", "seed"], sort=False).tail(1).reset_index(drop=True))
     row = last.loc[last[report.ERROR].idxmin()]
     return Lane(row["strategy"], int(row["seed"])).name

@@ -9,6 +9,8 @@ command two or three times in subprocesses).
                           stays down: one clear error, and a rerun once it is back continues
     MLflow HTTP server    stops and comes back: the run finishes; stays down: one clear error,
                           and a rerun once it is back fills in the lost writes
+    a Dask worker         SIGKILLed mid-lane: the lane runs again on a new worker, nothing lost;
+                          SIGTERM to a Dask run: runs KILLED, workers gone, a rerun continues
 
 Every run must end with the curves of one uninterrupted run (`reference`), files and MLflow
 histories alike, and with no finished round recomputed. Real subprocesses, real servers
@@ -198,6 +200,75 @@ def test_two_runs_of_one_config_at_once(reference, tmp_path):
     folders = list((Path(env["GEOAL_OUTPUTS"]) / CONFIG["name"]).glob("*/run.json"))
     assert len(folders) == 1
     _assert_like_reference(folders[0].parent, tracker, reference)
+
+
+# ----------------------------------------------------------------------------- Dask workers
+
+
+def _dask_workers(proc: subprocess.Popen) -> list:
+    """The LocalCluster's worker processes under ``proc`` (spawned by the run, or by a nanny)."""
+    import psutil
+
+    def spawned(p) -> bool:
+        try:
+            return "spawn_main" in " ".join(p.cmdline())
+        except psutil.Error:  # gone, or a zombie, since it was listed
+            return False
+
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        kids = psutil.Process(proc.pid).children(recursive=True)
+        spawn = [k for k in kids if spawned(k)]  # a nanny's worker is its spawned child
+        workers = [k for k in spawn if not any(spawned(c) for c in k.children())]
+        if len(workers) >= 2:
+            return workers
+        time.sleep(0.2)
+    raise AssertionError("no Dask worker processes found under the run")
+
+
+def test_a_killed_dask_worker_loses_nothing(reference, tmp_path):
+    """One worker of ``--runner dask --workers 2`` SIGKILLed mid-lane (as the kernel's OOM
+    killer does): its nanny starts a new one, the lane runs again there from its files, and
+    the run ends with the uninterrupted run's curves, no finished round recomputed."""
+    config, env = _config(tmp_path), _env(tmp_path)
+    proc = _start(config, env, "--runner", "dask", "--workers", "2")
+    folder = _wait_for(proc, env, lane="mf-seed0", rounds=2)
+    before = _models(folder)
+    _dask_workers(proc)[0].kill()
+    _, err = proc.communicate(timeout=900)
+    assert proc.returncode == 0, err[-3000:]
+    _assert_untouched(folder, before)
+    _no_partial_files(folder)
+    _assert_like_reference(folder, Tracker(CONFIG["name"], env["MLFLOW_TRACKING_URI"]), reference)
+
+
+def test_a_dask_run_interrupted_mid_lane_continues(reference, tmp_path):
+    """SIGTERM to a ``--runner dask`` run mid-lane: the command ends (143) with its runs KILLED
+    and its lock free, the workers gone; the rerun continues to the uninterrupted run's curves."""
+    import psutil
+
+    config, env = _config(tmp_path), _env(tmp_path)
+    proc = _start(config, env, "--runner", "dask", "--workers", "2")
+    folder = _wait_for(proc, env, lane="mf-seed0", rounds=2)
+    workers = _dask_workers(proc)
+    os.kill(proc.pid, signal.SIGTERM)
+    _, err = proc.communicate(timeout=180)  # a guard against a hang, not a measurement
+    assert proc.returncode == 143, err[-3000:]
+    assert "Traceback" not in err, err[-3000:]
+    psutil.wait_procs(workers, timeout=30)
+    assert not [w for w in workers if w.is_running() and w.status() != psutil.STATUS_ZOMBIE]
+    record = json.loads((folder / "run.json").read_text())
+    tracker = Tracker(CONFIG["name"], env["MLFLOW_TRACKING_URI"])
+    assert tracker.status(record["parent_run_id"]) == "KILLED"
+    with open(folder / LOCK_FILE, "a") as handle:  # the lock is free
+        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    _no_partial_files(folder)
+    before = _models(folder)
+    rerun = subprocess.run(_cmd(config, "--runner", "dask", "--workers", "2"), env=env,
+                           capture_output=True, text=True, timeout=900)
+    assert rerun.returncode == 0, rerun.stderr[-3000:]
+    _assert_untouched(folder, before)
+    _assert_like_reference(folder, tracker, reference)
 
 
 # ----------------------------------------------------------------------------- the disk
