@@ -130,7 +130,7 @@ def comparison(rounds: pd.DataFrame, baseline: str = "random") -> pd.DataFrame:
         }
         for col in regions:
             row[f"{col}_mean"] = group[col].mean()
-        if "stopped_by" in rounds and rounds["stopped_by"].fillna("").astype(str).str.len().any():
+        if "stopped_by" in rounds and _named(rounds["stopped_by"]).any():
             row["rounds_mean"] = group["rounds"].mean()  # a stopping rule ended some lanes early
             row["labels_mean"] = group["labels"].mean()
         if baseline in set(lanes["strategy"]):
@@ -142,6 +142,12 @@ def comparison(rounds: pd.DataFrame, baseline: str = "random") -> pd.DataFrame:
                         f"wins_{baseline}": f"{pa['wins']}/{pa['n']}"})
         rows.append(row)
     return pd.DataFrame(rows)
+
+
+def _named(column: pd.Series) -> pd.Series:
+    """Which cells of a ``stopped_by`` column name a rule (empty: NaN read back from a csv, or
+    "" in memory)."""
+    return column.notna() & (column.astype(str) != "")
 
 
 def across_runs(rounds: pd.DataFrame, baseline: str = "random") -> pd.DataFrame:
