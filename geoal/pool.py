@@ -234,21 +234,22 @@ def lane_round(cfg: ExperimentConfig, dataset: Dataset, strategy: Strategy, lane
         init = state.fit.model if acq.warm_start and state.fit is not None else None
         current, _ = store.fit_or_load(r, training_set(dataset, acquired), lambda: fit_round(
             cfg, dataset, acquired, round_seed(lane.seed, r), init))
-    row = {"round": r, "strategy": lane.strategy, "seed": lane.seed, **current.record(),
-           **pool_metrics(current.model, dataset, acquired)}
+    pool = pool_metrics(current.model, dataset, acquired)
+    row = {"round": r, "strategy": lane.strategy, "seed": lane.seed, **current.record(), **pool}
     done = store.table(ROUNDS)
     history = pd.DataFrame([row]) if done.empty else pd.concat([done, pd.DataFrame([row])],
                                                                ignore_index=True)
-    stopped_by = next((rule.name for rule in rules or [] if r < acq.rounds and rule.stop(history)), "")
-    idx: list[int] = list(state.pending)
+    idx: list[int] = list(state.pending)  # acquired before an interruption: it did not stop
+    stopped_by = "" if idx else next(
+        (rule.name for rule in rules or [] if r < acq.rounds and rule.stop(history)), "")
     if r < acq.rounds and not idx and not stopped_by:
         gen = torch.Generator().manual_seed(derive_seed(lane.seed, "acquire", strategy.name, r))
         picks, scores = acquire(strategy, current.model, dataset, acquired, acq.k, gen)
         store.append(ACQUIRED, provenance(dataset, picks, scores, r, lane))
         idx = picks.tolist()
-    row.update(round_seconds=time.perf_counter() - t0, stopped_by=stopped_by)
+    metrics = {**current.record(), **pool, "round_seconds": time.perf_counter() - t0}
+    row.update(round_seconds=metrics["round_seconds"], stopped_by=stopped_by)
     store.append(ROUNDS, pd.DataFrame([row]))
-    metrics = {k: v for k, v in row.items() if isinstance(v, float)}
     log.info("  %-12s seed %d round %d/%d: test error %.4g, τ %.3g, α %.3g, n_train %d%s",
              lane.strategy, lane.seed, r, acq.rounds, metrics["test_recon_error"], metrics["tau"],
              metrics["alpha"], metrics["n_train"], f", stopped by {stopped_by}" if stopped_by else "")
