@@ -64,6 +64,15 @@ def main() -> None:
     lanes_dirs = [d for run in args.runs for d in sorted(Path(run).glob("*-seed*"))]
     rounds = pd.concat([pd.read_csv(d / "rounds.csv") for d in lanes_dirs], ignore_index=True)
     acquired = pd.concat([pd.read_csv(d / "acquired.csv") for d in lanes_dirs], ignore_index=True)
+    # only seeds whose every lane ran to the same last round (a run read while it is running)
+    last = rounds.groupby(["seed", "strategy"])["round"].max()
+    n_strategies = rounds["strategy"].nunique()
+    whole = [seed for seed, g in last.groupby(level="seed")
+             if len(g) == n_strategies and g.nunique() == 1 and g.iloc[0] == last.max()]
+    if len(whole) < rounds["seed"].nunique():
+        print(f"seeds with every lane finished: {whole} (the others left out)\n")
+    rounds = rounds[rounds["seed"].isin(whole)]
+    acquired = acquired[acquired["seed"].isin(whole)]
     lanes = lane_summary(rounds)
     names = list(dict.fromkeys(lanes["strategy"]))
     if args.pairs:
