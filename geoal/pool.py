@@ -45,7 +45,7 @@ from geoal.fit import Fit, check_centres, fit
 from geoal.geometry import log_magnification_factor
 from geoal.model import IWAE
 from geoal.seeding import derive_seed
-from geoal.stopping import StopRule, get_stop_rule
+from geoal.stopping import StopRule, get_stop_rule, named
 from geoal.store import ACQUIRED, ROUNDS, RunStore
 
 log = logging.getLogger(__name__)
@@ -135,8 +135,9 @@ def region_errors(model: IWAE, dataset: Dataset) -> dict[str, float]:
 
 def pool_metrics(model: IWAE, dataset: Dataset, acquired: list[int]) -> dict[str, float]:
     """What the stopping rules read of the pool points not acquired yet: their highest MF
-    (``pool_max_mf``, `geoal.stopping.MagnificationBelowThreshold`) and their mean negative IWAE
-    bound (``pool_neg_bound``, K = 5, noise from a fixed generator so rounds compare)."""
+    (sqrt det G at z = m(x), paper eq. acqfct; ``pool_max_mf``, read by
+    `geoal.stopping.MagnificationBelowThreshold`) and their mean negative IWAE bound
+    (``pool_neg_bound``, K = 5, noise from a fixed generator so rounds compare)."""
     x = torch.as_tensor(dataset.pool[remaining(dataset, acquired)])
     g = torch.Generator().manual_seed(0)
     with torch.no_grad():
@@ -310,9 +311,5 @@ def _check_lane(store: RunStore, done: pd.DataFrame, got: pd.DataFrame, lane: La
 
 
 def _stopped(done: pd.DataFrame) -> bool:
-    """Whether rounds.csv ``done`` ends with a round a stopping rule ended the lane after (an
-    empty ``stopped_by`` reads back as NaN)."""
-    if not len(done) or "stopped_by" not in done:
-        return False
-    last = done["stopped_by"].iloc[-1]
-    return isinstance(last, str) and last != ""
+    """Whether rounds.csv ``done`` ends with a round a stopping rule ended the lane after."""
+    return bool(len(done)) and "stopped_by" in done and bool(named(done["stopped_by"]).iloc[-1])

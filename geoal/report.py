@@ -21,6 +21,8 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from geoal.stopping import STOP_RULES, first_stop, get_stop_rule, named
+
 ERROR = "test_recon_error"
 
 
@@ -30,6 +32,13 @@ def auc(errors: np.ndarray) -> float:
     if len(errors) < 2:
         return float(errors[0])
     return float(((errors[1:] + errors[:-1]) / 2).sum() / (len(errors) - 1))
+
+
+def carried(errors: np.ndarray, last: int) -> np.ndarray:
+    """A lane's errors over rounds 0..r, carried at their last value to round ``last`` (a lane a
+    stopping rule ended keeps its last model): (r+1,) → (last+1,)."""
+    errors = np.asarray(errors)
+    return np.pad(errors, (0, last + 1 - len(errors)), mode="edge")
 
 
 def error_columns(rounds: pd.DataFrame) -> list[str]:
@@ -50,7 +59,7 @@ def lane_summary(rounds: pd.DataFrame) -> pd.DataFrame:
             suffix = col.removeprefix(ERROR)
             errors = lane[col].to_numpy()
             row[f"final{suffix}"] = float(errors[-1])
-            row[f"auc{suffix}"] = auc(np.pad(errors, (0, last - row["rounds"]), mode="edge"))
+            row[f"auc{suffix}"] = auc(carried(errors, last))
         if "n_train" in lane:
             row["labels"] = int(lane["n_train"].iloc[-1] - lane["n_train"].iloc[0])
         rows.append(row)
@@ -68,8 +77,6 @@ def stopping(rounds: pd.DataFrame, rules: list | None = None) -> pd.DataFrame:
         rules: `geoal.stopping.StopRule` instances; None: every built-in rule, default
             parameters.
     """
-    from geoal.stopping import STOP_RULES, first_stop, get_stop_rule
-
     rules = rules if rules is not None else [get_stop_rule(name) for name in STOP_RULES]
     rows = []
     ordered = rounds.sort_values("round", kind="stable")
@@ -130,7 +137,7 @@ def comparison(rounds: pd.DataFrame, baseline: str = "random") -> pd.DataFrame:
         }
         for col in regions:
             row[f"{col}_mean"] = group[col].mean()
-        if "stopped_by" in rounds and _named(rounds["stopped_by"]).any():
+        if "stopped_by" in rounds and named(rounds["stopped_by"]).any():
             row["rounds_mean"] = group["rounds"].mean()  # a stopping rule ended some lanes early
             row["labels_mean"] = group["labels"].mean()
         if baseline in set(lanes["strategy"]):
@@ -142,12 +149,6 @@ def comparison(rounds: pd.DataFrame, baseline: str = "random") -> pd.DataFrame:
                         f"wins_{baseline}": f"{pa['wins']}/{pa['n']}"})
         rows.append(row)
     return pd.DataFrame(rows)
-
-
-def _named(column: pd.Series) -> pd.Series:
-    """Which cells of a ``stopped_by`` column name a rule (empty: NaN read back from a csv, or
-    "" in memory)."""
-    return column.notna() & (column.astype(str) != "")
 
 
 def across_runs(rounds: pd.DataFrame, baseline: str = "random") -> pd.DataFrame:

@@ -124,6 +124,12 @@ def get_stop_rule(spec: str | Mapping[str, object]) -> StopRule:
     return rule
 
 
+def named(column: pd.Series) -> pd.Series:
+    """Which cells of a rounds table's ``stopped_by`` column name a rule (an empty cell is NaN
+    when read back from a csv, "" in memory)."""
+    return column.notna() & (column.astype(str) != "")
+
+
 def first_stop(rule: StopRule, history: pd.DataFrame) -> int | None:
     """The first round after which ``rule`` stops the lane ``history`` (rows 0..R), or None if
     it never does before the last round."""

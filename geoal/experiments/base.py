@@ -128,14 +128,10 @@ class PoolExperiment(Experiment):
 
         cfg, acq = self.cfg, self.cfg.acquisition
         panels = {}
-
-        def curve(g, col):  # (R+1,): a lane a stopping rule ended keeps its last error (`report`)
-            errors = g.sort_values("round")[col].to_numpy()
-            return np.pad(errors, (0, acq.rounds + 1 - len(errors)), mode="edge")
-
         for col in report.error_columns(rounds):
             name = "overall" if col == report.ERROR else col.removeprefix(report.ERROR + "_")
-            panels[name] = {s: np.stack([curve(g, col) for _, g in lane.groupby("seed")])
+            panels[name] = {s: np.stack([report.carried(g.sort_values("round")[col], acq.rounds)
+                                         for _, g in lane.groupby("seed")])
                             for s, lane in rounds.groupby("strategy", sort=False)}
         seed = acq.seeds[0]
         picks = {s: acquired[(acquired["strategy"] == s) & (acquired["seed"] == seed)]
