@@ -9,9 +9,11 @@ Rows per pair:
   L-BFGS  the reference (`lbfgs` below): the 64-point energy by L-BFGS, the checkpoint of
           shortest dense length kept, MF from float64 Jacobians;
   LM      `geoal.stream.decide`: Levenberg–Marquardt on the energy subdivided into 4 chords per
-          segment, length and MF from one float32 forward-mode pass (G in float64); the
-          column "float32 J / float64 J" compares its max MF with float64 Jacobians' on the
-          same points.
+          segment, stopped by the energy or the length (`GeodesicOptions.length_tol`), length
+          and MF from one float32 forward-mode pass (G in float64); the column "float32 J /
+          float64 J" compares its max MF with float64 Jacobians' on the same points;
+  LM (E)  the same solver stopped by the energy alone (``length_tol = 0``), for the length and
+          the time the length stop trades.
 Both use the round's latent graph, built once (its time is printed once per model).
 
 Run: .venv/bin/python benchmarks/bench_decision.py
@@ -22,6 +24,7 @@ from __future__ import annotations
 import os
 import sys
 import time
+from dataclasses import replace
 from functools import partial
 from pathlib import Path
 
@@ -30,10 +33,10 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import stream_fit  # noqa: E402
 
-from geoal.geometry import log_magnification_factor  # noqa: E402
+from geoal.geometry import geodesic, log_magnification_factor  # noqa: E402
 from geoal.geometry.curve import curve_energy, resample, segment_lengths, straight_line  # noqa: E402
 from geoal.machine import cpu_model  # noqa: E402
-from geoal.stream import decide, pairs, round_graph  # noqa: E402
+from geoal.stream import decide, geodesic_options, pairs, round_graph  # noqa: E402
 
 
 def _dense(f, points, m=1024):
@@ -96,8 +99,8 @@ def main() -> None:
           "float32 model, cpu; best of 3\n")
     print("| model | pair | L-BFGS: length | LM: length | LM / L-BFGS | L-BFGS: max MF / τ "
           "| LM: max MF / τ | same verdict | max MF: float32 J / float64 J − 1 | L-BFGS (s) "
-          "| LM (s) | speed-up |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+          "| LM (s) | speed-up | LM (E): length | LM / LM (E) | LM (E) (s) |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for name in ("pendulum-quick", "panda-quick"):
         cfg, fit_, anchors = stream_fit(name)
         sc = cfg.stream
@@ -109,15 +112,19 @@ def main() -> None:
             z0, z1 = anchors[pair.i], anchors[pair.j]
             (b_len, b_mf, _), b_sec = _best(partial(lbfgs, f, z0, z1, graph, sc.geodesic_points))
             g, sec = _best(partial(decide, fit_, z0, z1, sc, graph))
+            g_e, sec_e = _best(partial(geodesic, f, z0, z1, method=sc.geodesic_method,
+                                       n_points=sc.geodesic_points, graph=graph,
+                                       options=replace(geodesic_options(sc), length_tol=0.0)))
             dense = resample(g.points, len(g.mf))
             mf64 = float(log_magnification_factor(f, dense).exp().max())
             b_ratio, ratio = b_mf / fit_.tau, g.max_mf / fit_.tau
             print(f"| {name} | {pair.name} | {b_len:.4g} | {g.length:.4g} | {g.length / b_len:.3f} "
                   f"| {b_ratio:.3g} | {ratio:.3g} | {'yes' if (b_ratio > 1) == (ratio > 1) else 'NO'} "
-                  f"| {g.max_mf / mf64 - 1:.1e} | {b_sec:.3f} | {sec:.3f} | {b_sec / sec:.1f}× |",
+                  f"| {g.max_mf / mf64 - 1:.1e} | {b_sec:.3f} | {sec:.3f} | {b_sec / sec:.1f}× "
+                  f"| {g_e.length:.4g} | {g.length / g_e.length:.4f} | {sec_e:.3f} |",
                   flush=True)
         print(f"| {name} | (the round's latent graph, once: {len(graph.nodes)} nodes, "
-              f"{len(graph.src)} edges) | | | | | | | | | {build:.2f} | |", flush=True)
+              f"{len(graph.src)} edges) | | | | | | | | | {build:.2f} | | | | |", flush=True)
     print("\ntarget: one decision (LM) ≤ 0.100 s")
 
 

@@ -157,7 +157,8 @@ def _graph_latents(fit_: Fit, cfg: StreamConfig) -> torch.Tensor:
     return fit_.latents[::step]
 
 
-def _options(cfg: StreamConfig) -> GeodesicOptions:
+def geodesic_options(cfg: StreamConfig) -> GeodesicOptions:
+    """The geodesic solver's settings a stream run uses (the rest at their defaults)."""
     return GeodesicOptions(graph=cfg.geodesic_graph, edge_subdivisions=cfg.geodesic_subdivisions)
 
 
@@ -166,7 +167,7 @@ def round_graph(fit_: Fit, ends: torch.Tensor, cfg: StreamConfig) -> LatentGraph
     without a graph). ``ends`` (A, d): the latents its box must cover (the anchors)."""
     if not cfg.geodesic_method.startswith("graph"):
         return None
-    return LatentGraph.build(fit_.model.embedding, _graph_latents(fit_, cfg), _options(cfg), ends)
+    return LatentGraph.build(fit_.model.embedding, _graph_latents(fit_, cfg), geodesic_options(cfg), ends)
 
 
 def decide(fit_: Fit, z0: torch.Tensor, z1: torch.Tensor, cfg: StreamConfig,
@@ -176,7 +177,7 @@ def decide(fit_: Fit, z0: torch.Tensor, z1: torch.Tensor, cfg: StreamConfig,
     exceeds ``fit_.tau``. ``graph``: the round's `round_graph` (None builds one for the pair)."""
     return geodesic(fit_.model.embedding, z0, z1, method=cfg.geodesic_method,
                     n_points=cfg.geodesic_points, latents=_graph_latents(fit_, cfg),
-                    options=_options(cfg), graph=graph)
+                    options=geodesic_options(cfg), graph=graph)
 
 
 def frame_points(g: Geodesic, f, cfg: StreamConfig) -> tuple[torch.Tensor, np.ndarray]:
@@ -185,7 +186,7 @@ def frame_points(g: Geodesic, f, cfg: StreamConfig) -> tuple[torch.Tensor, np.nd
     if cfg.frame_spacing == "latent":  # equal latent length, for comparison (StreamConfig)
         return resample(g.points, cfg.frames), np.linspace(0.0, 1.0, cfg.frames)
     # constant speed under G: the geodesic as the paper follows it (StreamConfig.frame_spacing)
-    dense = resample(g.points, _options(cfg).mf_points)  # (M, d): chords short against MF changes
+    dense = resample(g.points, geodesic_options(cfg).mf_points)  # (M, d): chords short against MF changes
     points, t = constant_speed(dense, cfg.frames, f)
     return points, t.numpy()
 

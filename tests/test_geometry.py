@@ -22,6 +22,7 @@ from geoal.geometry import (
     resample,
     straight_line,
 )
+from geoal.geometry.curve import curve_energy, subdivide
 
 METHODS = ["graph+discrete", "discrete", "nn", "graph"]
 
@@ -124,6 +125,21 @@ def test_refinement_never_longer_and_energy_non_increasing(seed):
         assert geo.length <= line + 1e-12
         trace = geo.energy_trace
         assert all(b <= a * (1 + 1e-12) for a, b in zip(trace, trace[1:], strict=False)), trace
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_length_stop_ends_no_later_and_as_short_as_the_energy_stop(seed):
+    """Stopping once the length has settled (`GeodesicOptions.length_tol`) runs no more
+    iterations than the energy's stop alone and ends within the length tolerance of it."""
+    f = _mlp(2, 6, seed)
+    z0, z1 = torch.tensor([-2.0, -1.0], dtype=torch.float64), torch.tensor([2.0, 1.5], dtype=torch.float64)
+    settled = geodesic(f, z0, z1, method="discrete")
+    energy_only = geodesic(f, z0, z1, method="discrete", options=GeodesicOptions(length_tol=0.0))
+    assert settled.iterations <= energy_only.iterations
+    assert settled.length == pytest.approx(energy_only.length, rel=2 * GeodesicOptions().length_tol)
+    with torch.no_grad():  # the reported energy is the returned curve's
+        energy = float(curve_energy(f, subdivide(settled.points, GeodesicOptions().energy_subdivisions)))
+    assert settled.energy == pytest.approx(energy, rel=1e-9)
 
 
 def test_mf_spacing_is_reported_and_dense():

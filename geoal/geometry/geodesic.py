@@ -59,6 +59,14 @@ class GeodesicOptions:
     tol: float = 1e-3
     """``discrete`` stops after an iteration that lowers the energy by less than this fraction
     (the dense length then moves by less than a tenth of that)."""
+    length_tol: float = 5e-3
+    """``discrete`` also stops once the length has settled: after an iteration that shortens
+    the curve by less than this fraction (and does not lengthen it) while lowering the energy
+    by less than twice it. The length is read at the subdivided points the energy is evaluated
+    at (the same pass of f). The energy keeps falling for iterations after the length has
+    settled, while the points only respace along the curve; an energy still falling fast, or
+    a curve growing longer, is the curve still moving (`benchmarks/bench_decision.py` gives the
+    length and time against the energy's stop alone). 0 stops by the energy alone."""
     energy_subdivisions: int = 4
     """Chords per segment of the energy ``discrete`` minimises (`_discrete`); 1 is the energy
     of the T points alone."""
@@ -212,12 +220,13 @@ def _discrete(f: Map, start: torch.Tensor, opts: GeodesicOptions):
     T, d = p.shape
     scale = (T - 1) * s  # the energy's factor: (M − 1) Σ ‖r_m‖²
 
-    def energy_of(y: torch.Tensor) -> float:  # (M, D) f at the subdivided points, float64
-        return scale * float((y[1:] - y[:-1]).pow(2).sum())
+    def measured(y: torch.Tensor) -> tuple[float, float]:  # (M, D) f at the subdivided points
+        r = y[1:] - y[:-1]
+        return scale * float(r.pow(2).sum()), float(r.norm(dim=-1).sum())  # energy, length
 
-    def energy(points: torch.Tensor) -> float:
+    def energy(points: torch.Tensor) -> tuple[float, float]:
         with torch.no_grad():
-            return energy_of(f(subdivide(points, s)).double())
+            return measured(f(subdivide(points, s)).double())
 
     def linearise(points: torch.Tensor):  # f and J at the subdivided points, float64
         with torch.no_grad():
@@ -225,21 +234,22 @@ def _discrete(f: Map, start: torch.Tensor, opts: GeodesicOptions):
         return y.double(), J.double()
 
     y, J = linearise(p)
-    e = energy_of(y)
+    e, length = measured(y)
     trace, lam, iters = [e], None, 0
     while iters < opts.max_iter and T > 2:
         H, g = _block_system(J, y[1:] - y[:-1], s)
         if lam is None:
             lam = 1e-4 * float(H.diagonal().mean().clamp(min=1e-300))
-        step, e_step, lam = _damped_step(H, g, lam, lambda delta, p=p: energy(_moved(p, delta)), e,
-                                         scale)
+        step, (e_step, length_step), lam = _damped_step(
+            H, g, lam, lambda delta, p=p: energy(_moved(p, delta)), (e, length), scale)
         if step is None:  # no damping lowers the energy: a minimum to working precision
             break
         iters += 1
-        decrease = (e - e_step) / e
-        p, e = _moved(p, step), e_step
+        decrease, shortening = (e - e_step) / e, (length - length_step) / length
+        p, e, length = _moved(p, step), e_step, length_step
         trace.append(e)
-        if decrease < opts.tol:
+        settled = 0 <= shortening < opts.length_tol and decrease < 2 * opts.length_tol
+        if decrease < opts.tol or settled:
             break
         y, J = linearise(p)
     return p, iters, trace
@@ -252,26 +262,28 @@ def _moved(p: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
     return out
 
 
-def _damped_step(H: torch.Tensor, g: torch.Tensor, lam: float, energy, e: float, scale: float):
+def _damped_step(H: torch.Tensor, g: torch.Tensor, lam: float, energy, current: tuple,
+                 scale: float):
     """One Levenberg–Marquardt step: solve (H + λI) δ = −g, raising λ (by 2, 4, 8, … ×) until
-    ``energy(δ)`` is below ``e``; after a step that is, λ follows Nielsen's update from the
-    ratio of the actual to the predicted decrease.
+    the energy of ``energy(δ)`` — (energy, anything measured with it) — is below the current
+    one, ``current[0]``; after a step that is, λ follows Nielsen's update from the ratio of the
+    actual to the predicted decrease.
 
     Returns:
-        (δ, its energy, the next λ), or (None, e, λ) when no damping below 1e300 finds a lower
-        energy.
+        (δ, what ``energy(δ)`` returned, the next λ), or (None, ``current``, λ) when no damping
+        below 1e300 finds a lower energy.
     """
     eye = torch.eye(len(g), dtype=H.dtype)
-    grow = 2.0
+    e, grow = current[0], 2.0
     while lam < 1e300:
         delta = torch.linalg.solve(H + lam * eye, -g)  # (n,)
-        e_trial = energy(delta)
-        if e_trial < e:
+        trial = energy(delta)
+        if trial[0] < e:
             gain = float(-(g @ delta) - 0.5 * delta @ (H @ delta))  # of ½ Σ ‖r‖²
-            rho = (e - e_trial) / (2 * scale * max(gain, 1e-300))  # actual / predicted
-            return delta, e_trial, lam * max(1 / 3, 1 - (2 * rho - 1) ** 3)
+            rho = (e - trial[0]) / (2 * scale * max(gain, 1e-300))  # actual / predicted
+            return delta, trial, lam * max(1 / 3, 1 - (2 * rho - 1) ** 3)
         lam, grow = lam * grow, grow * 2
-    return None, e, lam
+    return None, current, lam
 
 
 class _CurveNet(nn.Module):
@@ -381,8 +393,11 @@ def geodesic(
     if length > start_length:  # never return a curve longer than the one it started from
         curve = start
         length, t, mf, spacing = _measure(f, curve, opts)
-    with torch.no_grad():
-        energy = float(curve_energy(f, subdivide(curve, opts.energy_subdivisions)))
+    if method != "nn" and curve is not start and trace:  # ``discrete``'s last energy is the curve's
+        energy = trace[-1]
+    else:
+        with torch.no_grad():
+            energy = float(curve_energy(f, subdivide(curve, opts.energy_subdivisions)))
     return Geodesic(points=curve.detach(), length=length, energy=energy, t=t, mf=mf,
                     mf_spacing=spacing, method=method, iterations=iters,
                     seconds=time.perf_counter() - t0, start_length=start_length,
