@@ -19,6 +19,23 @@ THREADS = max(1, min(2, (os.cpu_count() or 1) // int(os.environ.get("PYTEST_XDIS
 torch.set_num_threads(THREADS)
 
 
+#: The modules whose tests take longest (their module fixtures run flows), run first: pytest-xdist
+#: hands a worker one module at a time in collection order (``--dist loadfile``), so the longest
+#: first is the longest-processing-time order, which keeps one worker from starting the longest
+#: module while the other has nothing left (`make test`: docs/speed.md).
+LONGEST_FIRST = ("test_parallel", "test_resume", "test_panda", "test_flow", "test_stream",
+                 "test_bad_input", "test_decision", "test_demo")
+
+
+def pytest_collection_modifyitems(items):
+    """Order the modules longest first (`LONGEST_FIRST`), each module's tests as collected."""
+    def rank(item) -> int:
+        name = item.path.stem
+        return LONGEST_FIRST.index(name) if name in LONGEST_FIRST else len(LONGEST_FIRST)
+
+    items.sort(key=rank)  # stable: the order within a module is kept
+
+
 @pytest.fixture(autouse=True)
 def _torch_threads():
     """A flow's task sets torch's thread count for the whole process (`flows.common.setup`,

@@ -42,7 +42,8 @@ def test_demo_writes_its_figures_model_and_summary(tmp_path):
     # τ is the 0.9 quantile of the saved model's MF over its training latents
     cfg = load_config("configs/toy-quick.yaml", [a for a in TINY + QUANTILE if a != "--set"])
     x = torch.as_tensor(experiment(cfg).dataset().train)
-    mf = log_magnification_factor(model.embedding, model.encoder_means(x)).exp()  # float64
+    with torch.no_grad():
+        mf = log_magnification_factor(model.embedding, model.encoder_means(x)).exp()  # float64
     assert summary["tau_rule"] == "quantile"
     assert summary["tau"] == pytest.approx(float(torch.quantile(mf, 0.9)), rel=1e-6)
     assert summary["tau_mean_std"] == pytest.approx(float(mf.mean() + mf.std(correction=0)), rel=1e-6)
