@@ -20,12 +20,12 @@ from collections.abc import Mapping
 from typing import Annotated
 
 import torch
-from pydantic import Field, ValidationError, field_validator
+from pydantic import Field, field_validator
 
-from geoal.config import Strict, one_line
-from geoal.errors import ConfigError
+from geoal.config import Strict
 from geoal.geometry import log_magnification_factor
-from geoal.registry import import_object, registrar
+from geoal.parametrised import Parametrised, from_spec
+from geoal.registry import registrar
 
 
 def threshold(mf: torch.Tensor, log_space: bool = False) -> float:
@@ -47,7 +47,7 @@ def threshold(mf: torch.Tensor, log_space: bool = False) -> float:
     Returns:
         τ on the MF scale.
     """
-    mf = torch.as_tensor(mf, dtype=torch.float64).flatten()
+    mf = torch.as_tensor(mf, dtype=torch.float64).detach().flatten()
     if mf.numel() == 0 or not torch.isfinite(mf).all() or (mf <= 0).any():
         raise ValueError("threshold needs a non-empty set of finite, positive MF values")
     if log_space:
@@ -80,23 +80,10 @@ def quantile_threshold(mf: torch.Tensor, q: float) -> float:
 # ----------------------------------------------------------------------------- strategies
 
 
-class Strategy(ABC):
-    """Scores a batch of pool points; `select` takes the top k.
-
-    A strategy with parameters declares them as a nested ``Params`` (a `geoal.config.Strict`
-    model, one documented field each); the config gives them beside the name.
-
-    Args:
-        params: the strategy's parameters (None: the defaults).
+class Strategy(Parametrised, ABC):
+    """Scores a batch of pool points; `select` takes the top k. Parameters, if any, as a nested
+    ``Params`` (`geoal.parametrised.Parametrised`).
     """
-
-    name: str = ""
-
-    class Params(Strict):
-        """No parameters."""
-
-    def __init__(self, params: Strict | None = None):
-        self.params = params if params is not None else self.Params()
 
     @abstractmethod
     def score(self, model, x: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
@@ -295,37 +282,12 @@ class KCentreMagnificationFactor(MagnificationFactor):
 
 
 def get_strategy(spec: str | Mapping[str, object]) -> Strategy:
-    """A strategy from its config entry: a registry name or ``module:attribute`` (a `Strategy`
-    subclass or instance), alone or as a mapping ``{name: ..., <its parameters>}``.
+    """A strategy from its config entry (`geoal.parametrised.from_spec`): a registry name or
+    ``module:attribute`` (a `Strategy` subclass or instance), alone or as ``{name: ..., <its
+    parameters>}``.
 
     Raises:
         ConfigError: unknown name, an attribute that is not a strategy, or parameters the
             strategy's ``Params`` reject (one line naming the strategy and the field).
     """
-    params = dict(spec) if isinstance(spec, Mapping) else {"name": spec}
-    name = str(params.pop("name"))
-    if ":" in name:
-        obj = import_object(name, "acquisition.strategies", "a Strategy subclass")
-        if isinstance(obj, Strategy):
-            if params:
-                raise ConfigError(f"acquisition.strategies: {name!r} is a Strategy instance, which "
-                                  "takes no parameters from the config; name its class instead")
-            obj.name = obj.name or name
-            return obj
-        if not (isinstance(obj, type) and issubclass(obj, Strategy)):
-            raise ConfigError(f"acquisition.strategies: {name!r} is not a geoal.acquisition.Strategy")
-        cls = obj
-    elif name in STRATEGIES:
-        cls = STRATEGIES[name]
-    else:
-        raise ConfigError(
-            f"acquisition.strategies: unknown strategy {name!r}; known: {', '.join(sorted(STRATEGIES))} "
-            "(or 'module:ClassName' for your own)"
-        )
-    try:
-        strategy = cls(cls.Params.model_validate(params))
-    except ValidationError as err:
-        raise ConfigError(one_line(err, f"acquisition.strategies: {name}")) from None
-    if not strategy.name:
-        strategy.name = name
-    return strategy
+    return from_spec(spec, STRATEGIES, Strategy, "acquisition.strategies", "strategy")

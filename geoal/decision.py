@@ -36,15 +36,14 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-from pydantic import ValidationError
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra
 
-from geoal.config import ReferenceConfig, Strict, one_line
-from geoal.errors import ConfigError
+from geoal.config import ReferenceConfig
 from geoal.geometry import half_logdet_of_jacobian, resample, value_and_jacobian
 from geoal.geometry.metric import METRIC_EPS, Map
-from geoal.registry import import_object, registrar
+from geoal.parametrised import Parametrised, from_spec
+from geoal.registry import registrar
 
 
 @dataclass(frozen=True)
@@ -172,22 +171,13 @@ class Threshold:
         return conformal_threshold(longer, self.false_alarm)
 
 
-class Rule(ABC):
-    """A decision rule: a profile along a curve, its maximum, a threshold.
-
-    A rule with parameters declares them as a nested ``Params`` (a `geoal.config.Strict`
-    model); the config gives them beside the name, ``{name: my_rule, ...}``.
+class Rule(Parametrised, ABC):
+    """A decision rule: a profile along a curve, its maximum, a threshold. Parameters, if any,
+    as a nested ``Params`` (`geoal.parametrised.Parametrised`), ``{name: my_rule, ...}``.
     """
 
-    name: str = ""
     curve_calibrated: bool = True
     """The threshold comes from reference curves (`threshold`); False: from τ."""
-
-    class Params(Strict):
-        """No parameters."""
-
-    def __init__(self, params: Strict | None = None):
-        self.params = params if params is not None else self.Params()
 
     @abstractmethod
     def profile(self, a: Along) -> torch.Tensor:
@@ -267,29 +257,13 @@ class Uncertainty(Rule):
 
 
 def get_rule(spec: str | Mapping[str, object]) -> Rule:
-    """A rule from its config entry (``stream.decision``): a registry name or
-    ``module:ClassName``, alone or as ``{name: ..., <its parameters>}``.
+    """A rule from its config entry (``stream.decision``, `geoal.parametrised.from_spec`): a
+    registry name or ``module:ClassName``, alone or as ``{name: ..., <its parameters>}``.
 
     Raises:
         ConfigError: unknown name, not a `Rule`, or parameters its ``Params`` reject.
     """
-    params = dict(spec) if isinstance(spec, Mapping) else {"name": spec}
-    name = str(params.pop("name", ""))
-    if ":" in name:
-        cls = import_object(name, "stream.decision", "a Rule subclass")
-        if not (isinstance(cls, type) and issubclass(cls, Rule)):
-            raise ConfigError(f"stream.decision: {name!r} is not a geoal.decision.Rule subclass")
-    elif name in RULES:
-        cls = RULES[name]
-    else:
-        raise ConfigError(f"stream.decision: unknown rule {name!r}; known: "
-                          f"{', '.join(sorted(RULES))} (or 'module:ClassName' for your own)")
-    try:
-        rule = cls(cls.Params.model_validate(params))
-    except ValidationError as err:
-        raise ConfigError(one_line(err, f"stream.decision: {name}")) from None
-    rule.name = rule.name or name
-    return rule
+    return from_spec(spec, RULES, Rule, "stream.decision", "rule")
 
 
 @dataclass(frozen=True)

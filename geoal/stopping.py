@@ -22,27 +22,16 @@ from collections.abc import Mapping
 from typing import Annotated, Literal
 
 import pandas as pd
-from pydantic import Field, ValidationError
+from pydantic import Field
 
-from geoal.config import Strict, one_line
-from geoal.errors import ConfigError
+from geoal.config import Strict
+from geoal.parametrised import Parametrised, from_spec
 from geoal.registry import registrar
 
 
-class StopRule(ABC):
-    """Whether a lane stops after its latest round.
-
-    Args:
-        params: the rule's parameters (None: the defaults).
-    """
-
-    name: str = ""
-
-    class Params(Strict):
-        """No parameters."""
-
-    def __init__(self, params: Strict | None = None):
-        self.params = params if params is not None else self.Params()
+class StopRule(Parametrised, ABC):
+    """Whether a lane stops after its latest round. Parameters, if any, as a nested ``Params``
+    (`geoal.parametrised.Parametrised`)."""
 
     @abstractmethod
     def stop(self, history: pd.DataFrame) -> bool:
@@ -104,24 +93,13 @@ class LabelBudget(StopRule):
 
 
 def get_stop_rule(spec: str | Mapping[str, object]) -> StopRule:
-    """A stopping rule from its config entry: a registry name, alone or as a mapping ``{name:
-    ..., <its parameters>}``.
+    """A stopping rule from its config entry (`geoal.parametrised.from_spec`): a registry name
+    or ``module:ClassName``, alone or as ``{name: ..., <its parameters>}``.
 
     Raises:
         ConfigError: an unknown name or parameters the rule's ``Params`` reject.
     """
-    params = dict(spec) if isinstance(spec, Mapping) else {"name": spec}
-    name = str(params.pop("name"))
-    if name not in STOP_RULES:
-        raise ConfigError(f"acquisition.stop: unknown stopping rule {name!r}; known: "
-                          f"{', '.join(sorted(STOP_RULES))}")
-    cls = STOP_RULES[name]
-    try:
-        rule = cls(cls.Params.model_validate(params))
-    except ValidationError as err:
-        raise ConfigError(one_line(err, f"acquisition.stop: {name}")) from None
-    rule.name = name
-    return rule
+    return from_spec(spec, STOP_RULES, StopRule, "acquisition.stop", "stopping rule")
 
 
 def named(column: pd.Series) -> pd.Series:

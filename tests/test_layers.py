@@ -80,7 +80,7 @@ import ast  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
-PACKAGES = ("geoal.model", "geoal.geometry", "geoal.data")  # units with their submodules
+PACKAGES = ("geoal.model", "geoal.geometry", "geoal.data", "geoal.tracking")  # units with their submodules
 
 
 def import_order(doc: Path = ROOT / "docs" / "ARCHITECTURE.md") -> list[list[str]]:

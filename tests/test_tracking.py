@@ -1,12 +1,11 @@
-"""The one module that talks to MLflow (geoal.tracking), against a real sqlite store."""
+"""The one package that talks to MLflow (geoal.tracking), against a real sqlite store."""
 
 from __future__ import annotations
 
 import pytest
 from mlflow.exceptions import MlflowException
 
-from geoal import tracking
-from geoal.tracking import Tracker
+from geoal.tracking import Tracker, store
 
 
 def test_tracker_round_trips_runs_metrics_and_files(tmp_path, sqlite_store):
@@ -33,9 +32,9 @@ def test_tracker_round_trips_runs_metrics_and_files(tmp_path, sqlite_store):
 
 def test_writes_retry_while_the_database_is_locked(monkeypatch):
     calls = []
-    monkeypatch.setattr(tracking.time, "sleep", lambda s: None)
+    monkeypatch.setattr(store.time, "sleep", lambda s: None)
 
-    @tracking._retry
+    @store._retry
     def flaky():
         calls.append(1)
         if len(calls) < 3:
@@ -44,7 +43,7 @@ def test_writes_retry_while_the_database_is_locked(monkeypatch):
 
     assert flaky() == "ok" and len(calls) == 3
 
-    @tracking._retry
+    @store._retry
     def broken():
         raise MlflowException("RESOURCE_DOES_NOT_EXIST")
 

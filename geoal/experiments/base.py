@@ -31,6 +31,7 @@ from typing import TYPE_CHECKING, ClassVar, Literal
 import numpy as np
 
 from geoal.config import DataSection, ExperimentConfig
+from geoal.data import npz_columns
 from geoal.decision import get_rule
 from geoal.errors import ConfigError
 from geoal.registry import EXPERIMENTS, add_experiment, get_experiment
@@ -71,7 +72,10 @@ class Experiment(ABC):
     @classmethod
     def observation_dim(cls, data: DataSection) -> int | None:
         """D of the experiment's observations given its data section (the default of
-        ``model.x_dim``); None when it cannot be told without the data (then `check` fails)."""
+        ``model.x_dim``): the class's ``x_dim``, or the columns of a `FileData`'s observations;
+        None when it cannot be told without the data (then `check` fails)."""
+        if isinstance(data, FileData):
+            return npz_columns(data.path, data.observations)
         return getattr(cls, "x_dim", None)
 
     @abstractmethod
@@ -87,6 +91,15 @@ class Experiment(ABC):
 
     DATASETS: ClassVar[dict[str, str]]
     """The arrays of `run_arrays` logged as MLflow datasets, each with its context."""
+
+
+class FileData(DataSection):
+    """A ``data`` section that names a user's .npz file."""
+
+    observations: ClassVar[str]
+    """The file's array whose columns are the observations' D."""
+    path: str
+    """Path to the .npz file (relative paths are taken from the working directory)."""
 
 
 class PoolExperiment(Experiment):

@@ -22,10 +22,9 @@ from typing import Literal
 
 import numpy as np
 
-from geoal.config import DataSection
-from geoal.data import npz_columns, read_arrays
+from geoal.data import read_arrays
 from geoal.errors import ConfigError, DataError
-from geoal.experiments.base import StreamExperiment, register
+from geoal.experiments.base import FileData, StreamExperiment, register
 from geoal.fit import check_centres
 from geoal.oracle import Demonstration, Oracle
 
@@ -91,18 +90,12 @@ class Demos(StreamExperiment):
 
     kind = "demos"
 
-    class Data(DataSection):
+    class Data(FileData):
         """A user's own demonstrations: an .npz with observations (N, D), demo (N,), anchors (A, D)."""
 
+        observations = "observations"
         kind: Literal["demos"] = "demos"
         """Selects a user-supplied demonstrations file."""
-        path: str
-        """Path to the .npz file (relative paths are taken from the working directory)."""
-
-    @classmethod
-    def observation_dim(cls, data: Data) -> int | None:
-        """The columns of the file's ``observations``."""
-        return npz_columns(data.path, "observations")
 
     @cached_property
     def arrays(self) -> dict[str, np.ndarray]:

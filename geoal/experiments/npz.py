@@ -5,9 +5,8 @@ from __future__ import annotations
 
 from typing import Literal
 
-from geoal.config import DataSection
-from geoal.data import Dataset, load_npz, npz_columns
-from geoal.experiments.base import PoolExperiment, register
+from geoal.data import Dataset, load_npz
+from geoal.experiments.base import FileData, PoolExperiment, register
 
 
 @register
@@ -16,18 +15,12 @@ class Npz(PoolExperiment):
 
     kind = "npz"
 
-    class Data(DataSection):
+    class Data(FileData):
         """A user's own data: an .npz with float arrays ``train``, ``test``, ``pool`` of shape (N, D)."""
 
+        observations = "train"
         kind: Literal["npz"] = "npz"
         """Selects a user-supplied .npz file."""
-        path: str
-        """Path to the .npz file (relative paths are taken from the working directory)."""
-
-    @classmethod
-    def observation_dim(cls, data: Data) -> int | None:
-        """The columns of the file's ``train`` array (None if it cannot be read)."""
-        return npz_columns(data.path, "train")
 
     def dataset(self) -> Dataset:
         return load_npz(self.cfg.data.path, x_dim=self.cfg.model.x_dim)
