@@ -17,8 +17,13 @@ Rules are looked up by name in `RULES` (a user's as ``module:ClassName``, `get_r
   one-directional stretch.
 * ``lambda_max`` — geoal's: sqrt of G's largest eigenvalue, the stretch in the worst direction
   at each point, whether or not the curve goes that way.
+* ``roundtrip`` — geoal's: how far a decoded point moves when it is encoded and decoded again,
+  ‖μ(c) − μ(m(μ(c)))‖ (RMS per observation dimension, m the encoder mean). A decoder that
+  cross-fades between two observations across a gap decodes blends no observation looks like;
+  the encoder sends a blend to one side, and its decoding is that side's, not the blend. It
+  reads the observation space only, so no reparametrisation of the latent moves it.
 
-geoal's three rules are calibrated per curve (a deviation from the paper's pointwise τ):
+geoal's rules are calibrated per curve (a deviation from the paper's pointwise τ):
 the profile is divided by its median over in-distribution reference curves of the same model
 (`reference_curves`), so a global rescale of the latent cancels, and the threshold is the
 conformal order statistic of the reference curves' maxima (`conformal_threshold`), so that
@@ -56,6 +61,9 @@ class Along:
     """(M, D) f at the points: [μ, σ] for a `geoal.model.Embedding`."""
     J: torch.Tensor
     """(M, D, d) Jacobian of f at the points."""
+    back: torch.Tensor | None = None
+    """(M, D_μ) the decoded points encoded and decoded again, μ(m(μ(c))), where f has an
+    encoder (`geoal.model.Embedding.reencoded`); None otherwise."""
 
     def length(self) -> float:
         """Latent (Euclidean) length of the polyline through the points."""
@@ -71,10 +79,14 @@ class Along:
 
 
 def along(f: Map, points: torch.Tensor, chunk: int = 2048) -> Along:
-    """f and its Jacobian at ``points`` (M, d), in chunks (`geoal.geometry.value_and_jacobian`)."""
+    """f and its Jacobian at ``points`` (M, d), in chunks (`geoal.geometry.value_and_jacobian`),
+    and the round trip through f's encoder where it has one (``f.reencoded``)."""
     with torch.no_grad():
         parts = [value_and_jacobian(f, part) for part in points.split(chunk)]
-    return Along(points, torch.cat([y for y, _ in parts]), torch.cat([J for _, J in parts]))
+        y = torch.cat([y for y, _ in parts])
+        reencoded = getattr(f, "reencoded", None)
+        back = None if reencoded is None else torch.cat([reencoded(p) for p in y.split(chunk)])
+    return Along(points, y, torch.cat([J for _, J in parts]), back)
 
 
 def conformal_threshold(maxima: torch.Tensor, false_alarm: float) -> float:
@@ -178,6 +190,8 @@ class Rule(Parametrised, ABC):
 
     curve_calibrated: bool = True
     """The threshold comes from reference curves (`threshold`); False: from τ."""
+    needs_encoder: bool = False
+    """The profile reads `Along.back`: the map must have an encoder (``f.reencoded``)."""
 
     @abstractmethod
     def profile(self, a: Along) -> torch.Tensor:
@@ -205,7 +219,7 @@ class Rule(Parametrised, ABC):
 RULES: dict[str, type[Rule]] = {}
 """The rule registry: name → `Rule` subclass."""
 
-BUILTIN = ("mf", "stretch", "lambda_max", "uncertainty")
+BUILTIN = ("mf", "stretch", "lambda_max", "uncertainty", "roundtrip")
 """The rules whose statistics every round records, whichever rule decides."""
 
 
@@ -256,6 +270,22 @@ class Uncertainty(Rule):
         return std.pow(2).mean(-1).sqrt()
 
 
+@register("roundtrip")
+class RoundTrip(Rule):
+    """‖μ(c) − μ(m(μ(c)))‖ / sqrt(D) at each point: the RMS change of a decoded observation
+    encoded and decoded again (m the encoder mean) — zero where the encoder inverts the
+    decoder, and large on a cross-fade's blends, which the encoder sends to one side."""
+
+    needs_encoder = True
+
+    def profile(self, a):
+        if a.back is None:
+            raise ValueError("the roundtrip rule needs an embedding with an encoder "
+                             "(geoal.model.Embedding.reencoded)")
+        mean = a.y[:, : a.back.shape[1]].double()  # the μ half of [μ, σ]
+        return (mean - a.back.double()).pow(2).mean(-1).sqrt()
+
+
 def get_rule(spec: str | Mapping[str, object]) -> Rule:
     """A rule from its config entry (``stream.decision``, `geoal.parametrised.from_spec`): a
     registry name or ``module:ClassName``, alone or as ``{name: ..., <its parameters>}``.
@@ -292,18 +322,28 @@ class Decisions:
 
 def calibrate(spec: str | Mapping[str, object], f: Map, latents: torch.Tensor, tau: float,
               cfg: ReferenceConfig, seed: int) -> Decisions:
-    """The deciding rule ``spec`` and every built-in rule, calibrated under one model: f its
-    embedding, ``latents`` (N, d) its training latents, τ its `geoal.fit.Fit` threshold; the
-    reference curves drawn from ``seed``."""
+    """The deciding rule ``spec`` and every built-in rule that applies to f (those that read an
+    encoder need one: `Rule.needs_encoder`), calibrated under one model: f its embedding,
+    ``latents`` (N, d) its training latents, τ its `geoal.fit.Fit` threshold; the reference
+    curves drawn from ``seed``.
+
+    Raises:
+        ValueError: the deciding rule needs an encoder that f does not have.
+    """
     deciding = get_rule(spec)
-    rules = {n: RULES[n]() for n in BUILTIN}
+    encoder = hasattr(f, "reencoded")
+    if deciding.needs_encoder and not encoder:
+        raise ValueError(f"the {deciding.name} rule needs an embedding with an encoder "
+                         "(geoal.model.Embedding.reencoded)")
+    rules = {n: RULES[n]() for n in BUILTIN if encoder or not RULES[n].needs_encoder}
     rules[deciding.name] = deciding
     reference: list[Along] = []
     if any(r.curve_calibrated for r in rules.values()):
         curves = reference_curves(latents, cfg, torch.Generator().manual_seed(seed))
         a = along(f, torch.cat(curves))
         ends = np.cumsum([0] + [len(c) for c in curves])
-        reference = [Along(a.points[i:j], a.y[i:j], a.J[i:j])
+        reference = [Along(a.points[i:j], a.y[i:j], a.J[i:j],
+                           None if a.back is None else a.back[i:j])
                      for i, j in zip(ends[:-1], ends[1:], strict=True)]
     thresholds = {n: r.threshold(tau, reference, cfg.false_alarm) for n, r in rules.items()}
     return Decisions(deciding.name, rules, thresholds)

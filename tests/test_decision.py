@@ -103,6 +103,69 @@ def test_geoals_rules_do_not_move_with_a_global_rescale_of_the_latent():
     assert ratios[7.3]["mf"] == pytest.approx(ratios[1.0]["mf"] / 7.3**2, rel=1e-6)
 
 
+class _Autoencoder:
+    """f(z) = [μ(z), σ(z)] of a decoder μ with an encoder m, as `geoal.model.Embedding` gives
+    them: μ, m and the constant σ are given functions, in latent coordinates scaled by s
+    (μ_s(z) = μ(z / s), m_s(x) = s m(x): the same model in other coordinates)."""
+
+    def __init__(self, mean, encoder, scale: float = 1.0):
+        self.mean, self.encoder, self.scale = mean, encoder, scale
+
+    def __call__(self, z):
+        mu = self.mean(z / self.scale)
+        return torch.cat([mu, torch.full_like(mu, 0.1)], -1)
+
+    def reencoded(self, y):
+        return self.mean(self.encoder(y[:, : y.shape[1] // 2]) / self.scale)  # μ_s(m_s(x))
+
+
+def _pinv_encoder(x):  # the exact inverse of `linear` on its range
+    return x @ torch.linalg.pinv(A).T
+
+
+def _nearest_end(x):
+    """The latent of whichever of `crossfade`'s two images is nearer (ties to a): (B, D) → (B, 2)."""
+    a, b = crossfade(torch.tensor([[-1.0, 0.0], [1.0, 0.0]], dtype=x.dtype))
+    to_b = ((x - b).norm(dim=-1) < (x - a).norm(dim=-1)).to(x.dtype)
+    return torch.stack([2 * to_b - 1, torch.zeros_like(to_b)], -1)
+
+
+def test_roundtrip_is_zero_for_an_exact_inverse_and_half_the_difference_on_a_crossfade():
+    """μ(z) = A z with m = A⁺: μ(m(μ(z))) = μ(z), the profile is 0. A cross-fade between a and
+    b with an encoder that sends an image to the nearer of the two: at the fade's midpoint the
+    blend (a + b)/2 goes back to (almost) a, so the profile peaks at ≈ ‖b − a‖ / (2 sqrt D)
+    there, and is at most s(−12) ‖b − a‖ / sqrt D where |z₁| ≥ 0.6 (12 fade widths)."""
+    exact = along(_Autoencoder(linear, _pinv_encoder), _line((0.6, -0.8)))
+    assert float(RULES["roundtrip"]().profile(exact).max()) < 1e-12
+    a = along(_Autoencoder(crossfade, _nearest_end), _line((1.0, 0.0), 101))  # z = 0 at index 50
+    profile = RULES["roundtrip"]().profile(a)
+    back = 0.5 - torch.sigmoid(torch.tensor(-1 / 0.05, dtype=torch.float64))  # μ(−1, 0) = a + s(−20)(b − a)
+    assert float(profile[50]) == pytest.approx(float(back) * 3 * math.sqrt(2) / math.sqrt(8), rel=1e-9)
+    away = float(torch.sigmoid(torch.tensor(-0.6 / 0.05))) * 3 * math.sqrt(2) / math.sqrt(8)
+    assert float(profile[:21].max()) <= away * (1 + 1e-6)  # |z₁| ≥ 0.6: the image is a or b
+    assert float(profile[80:].max()) <= away * (1 + 1e-6)
+
+
+def test_roundtrip_does_not_move_with_a_global_rescale_and_needs_an_encoder():
+    """The same model in latent coordinates scaled by 7.3: the roundtrip ratio (profile,
+    reference curves, threshold) equal to 1e-6. A map with no encoder records no roundtrip
+    ratio, and cannot decide by it."""
+    mlp, z = _mlp(0), _two_clusters(400, 1)
+    encoder = lambda x: x[:, :2].tanh() * 2  # noqa: E731 — any encoder: the rule measures it
+    curve = straight_line(z[0], z[-1], 64)
+    ratios = {}
+    for s in (1.0, 7.3):
+        fs = _Autoencoder(lambda x: mlp(x)[:, :3], lambda x, s=s: s * encoder(x), s)
+        dec = calibrate("roundtrip", fs, z * s, 1.0, ReferenceConfig(curves=50), seed=3)
+        ratios[s] = dec.ratios(along(fs, resample(curve * s, 256)))
+    assert set(ratios[1.0]) == set(BUILTIN)
+    assert ratios[7.3]["roundtrip"] == pytest.approx(ratios[1.0]["roundtrip"], rel=1e-6)
+    plain = calibrate("stretch", mlp, z, 1.0, ReferenceConfig(curves=50), seed=3)
+    assert set(plain.ratios(along(mlp, curve))) == set(BUILTIN) - {"roundtrip"}
+    with pytest.raises(ValueError, match="roundtrip rule needs an embedding with an encoder"):
+        calibrate("roundtrip", mlp, z, 1.0, ReferenceConfig(curves=50), seed=3)
+
+
 def test_reference_curves_stay_inside_the_data_and_repeat_under_a_seed():
     """Two clusters 2 apart (σ 0.2): no reference curve crosses between them (the long edges
     are dropped), each is spaced as asked, and the same seed draws the same curves."""
@@ -162,7 +225,8 @@ def test_mf_rule_is_the_geodesics_own_max_mf_over_tau():
     dec = calibrate("mf", f, z, tau=0.37, cfg=ReferenceConfig(curves=20), seed=0)
     ratio = dec.ratios(along(f, resample(g.points, GeodesicOptions().mf_points)))["mf"]
     assert ratio == g.max_mf / 0.37
-    assert dec.rule == "mf" and set(dec.ratios(along(f, g.points))) == set(BUILTIN)
+    assert dec.rule == "mf"  # every built-in rule that reads f alone (an MLP has no encoder)
+    assert set(dec.ratios(along(f, g.points))) == set(BUILTIN) - {"roundtrip"}
 
 
 class Doubled(Rule):

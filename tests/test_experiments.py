@@ -125,7 +125,7 @@ def test_a_plugin_experiment_runs_through_the_stream_flow(arc_run):
     table = result.table()  # what `geoal run` prints: the decision, every rule's, the oracle's
     assert list(table.columns) == ["round", "pair", "rule", "ratio", "exceeds", "max_mf_over_tau",
                                    "ratio_stretch", "ratio_lambda_max", "ratio_uncertainty",
-                                   "off_curve"]
+                                   "ratio_roundtrip", "off_curve"]
 
 
 def test_a_plugin_is_named_by_module_in_yaml(tmp_path):

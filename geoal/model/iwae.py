@@ -174,6 +174,12 @@ class Embedding:
         """[J_μ; J_σ] at z: (B, d) → (B, 2D, d)."""
         return self.with_jacobian(z)[1]
 
+    def reencoded(self, y: torch.Tensor) -> torch.Tensor:
+        """μ(m(μ)) for this map's values y = [μ; σ] (B, 2D) → (B, D): the decoded observations
+        encoded (encoder mean m) and decoded again (`geoal.decision.RoundTrip`)."""
+        mean = y[:, : self.model.cfg.x_dim].to(next(self.model.parameters()).dtype)
+        return self.model.decoder_mean(self.model.encode(mean)[0])
+
     def with_jacobian(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """[μ; σ] (B, 2D) and [J_μ; J_σ] (B, 2D, d) at z, from one forward-mode pass."""
         mean, j_mean = self.model.decoder_mean.with_jacobian(z)
