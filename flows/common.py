@@ -20,7 +20,7 @@ from prefect.task_runners import TaskRunner, ThreadPoolTaskRunner
 
 from geoal import machine, report, runs, settings, stop, tracking
 from geoal.config import ExperimentConfig
-from geoal.errors import GeoalError, RunError
+from geoal.errors import GeoalError, RunError, ServerError
 from geoal.experiments import experiment
 from geoal.store import DATA, RunStore, contained, save_figures
 from geoal.tracking import Tracker, check_store, experiment_url, run_url
@@ -321,8 +321,25 @@ def lane_runner(cfg: ExperimentConfig) -> Iterator[tuple[TaskRunner, ExperimentC
     from prefect_dask import DaskTaskRunner
 
     if cfg.runner.address:
-        with DaskTaskRunner(address=cfg.runner.address) as runner:
-            yield runner, cfg
+        from distributed.client import FutureCancelledError
+
+        # a lost scheduler is said once, below: the client's reconnection tracebacks stay off
+        client_log = logging.getLogger("distributed.client")
+        level = client_log.level
+        client_log.setLevel(logging.CRITICAL)
+        try:
+            with DaskTaskRunner(address=cfg.runner.address) as runner:
+                yield runner, cfg
+        except FutureCancelledError as err:  # the client cancels every future it waits for
+            if err.reason != "scheduler-connection-lost":
+                raise
+            raise ServerError(
+                f"the Dask scheduler at {cfg.runner.address} stopped answering during the run; "
+                "its files are kept and its MLflow runs marked FAILED: start the scheduler and "
+                "its workers again (dask scheduler, dask worker) and rerun the same command to "
+                "continue it (finished rounds are kept)") from None
+        finally:
+            client_log.setLevel(level)
         return
     workers, threads = dask_layout(cfg)
     with get_client(sync_client=True) as client:

@@ -46,4 +46,5 @@ class TrackingError(GeoalError, ValueError):
 
 
 class ServerError(GeoalError, ValueError):
-    """No Prefect server where one is needed; the message says how to start one."""
+    """A server the run needs (a Prefect API, a Dask scheduler) is missing or stopped
+    answering; the message says how to start it and continue."""

@@ -11,6 +11,8 @@ command two or three times in subprocesses).
                           and a rerun once it is back fills in the lost writes
     a Dask worker         SIGKILLed mid-lane: the lane runs again on a new worker, nothing lost;
                           SIGTERM to a Dask run: runs KILLED, workers gone, a rerun continues
+    a Dask scheduler      of a --dask-address run, SIGKILLed mid-lane: one clear error, runs
+                          FAILED; a scheduler back at the address, a rerun continues
 
 Every run must end with the curves of one uninterrupted run (`reference`), files and MLflow
 histories alike, and with no finished round recomputed. Real subprocesses, real servers
@@ -266,6 +268,66 @@ def test_a_dask_run_interrupted_mid_lane_continues(reference, tmp_path):
     before = _models(folder)
     rerun = subprocess.run(_cmd(config, "--runner", "dask", "--workers", "2"), env=env,
                            capture_output=True, text=True, timeout=900)
+    assert rerun.returncode == 0, rerun.stderr[-3000:]
+    _assert_untouched(folder, before)
+    _assert_like_reference(folder, tracker, reference)
+
+
+@contextlib.contextmanager
+def _dask_cluster(env: dict, port: int, log: Path):
+    """A Dask scheduler at ``port`` and two one-thread workers, separate processes (each its
+    own session) as a user starts them for ``--dask-address``; all stopped on leaving."""
+    dask = str(Path(sys.executable).with_name("dask"))
+    address = f"tcp://127.0.0.1:{port}"
+    with open(log, "ab") as out:
+        start = lambda *cmd: subprocess.Popen([dask, *cmd], env=env, stdout=out,  # noqa: E731
+                                              stderr=subprocess.STDOUT, start_new_session=True)
+        procs = [start("scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard")]
+        procs += [start("worker", address, "--nthreads", "1", "--no-dashboard") for _ in range(2)]
+    try:
+        from distributed import Client
+
+        with Client(address, timeout=60) as client:  # the scheduler answers, both workers joined
+            client.wait_for_workers(2, timeout=120)
+        yield procs
+    finally:
+        for proc in procs:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+
+
+def test_a_stopped_dask_scheduler_ends_the_run_and_a_rerun_continues(reference, tmp_path,
+                                                                      prefect_home):
+    """The scheduler of a ``--dask-address`` run SIGKILLed mid-lane: the command ends with one
+    line naming the scheduler and how to continue, its runs FAILED and its lock free; with a
+    scheduler and workers at the same address again, the same command continues the run to the
+    uninterrupted run's curves, no finished round recomputed."""
+    config = _config(tmp_path)
+    dask_port = free_port()
+    address = f"tcp://127.0.0.1:{dask_port}"
+    server, api = _prefect(tmp_path, free_port())
+    with server:  # the workers report to this Prefect API, as the run does
+        env = _env(tmp_path, PREFECT_API_URL=api)
+        cmd = ("--runner", "dask", "--dask-address", address)
+        with _dask_cluster(env, dask_port, tmp_path / "dask.log") as (scheduler, *_):
+            proc = _start(config, env, *cmd)
+            folder = _wait_for(proc, env, lane="mf-seed0", rounds=2)
+            os.killpg(scheduler.pid, signal.SIGKILL)
+            _, err = proc.communicate(timeout=600)  # a guard against a hang, not a measurement
+        assert proc.returncode == 2, err[-3000:]
+        assert f"the Dask scheduler at {address}" in err and "rerun" in err, err[-3000:]
+        assert "Traceback" not in err, err[-3000:]
+        tracker = Tracker(CONFIG["name"], env["MLFLOW_TRACKING_URI"])
+        record = json.loads((folder / "run.json").read_text())
+        assert tracker.status(record["parent_run_id"]) == "FAILED"
+        with open(folder / LOCK_FILE, "a") as handle:  # the lock is free
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        _no_partial_files(folder)
+        before = _models(folder)
+        with _dask_cluster(env, dask_port, tmp_path / "dask.log"):
+            rerun = subprocess.run(_cmd(config, *cmd), env=env, capture_output=True, text=True,
+                                   timeout=900)
     assert rerun.returncode == 0, rerun.stderr[-3000:]
     _assert_untouched(folder, before)
     _assert_like_reference(folder, tracker, reference)
