@@ -327,14 +327,19 @@ class ReferenceConfig(Strict):
     """At most this many training latents (drawn at random) are the graph's nodes."""
     knn: PositiveInt = 8
     """Neighbours per node of the k-NN graph."""
-    max_edge: PositiveFloat = 3.0
+    max_edge: Annotated[float, Field(ge=1)] = 3.0
     """Edges longer than this multiple of the median k-NN edge are dropped, so that no path
-    jumps across a gap in the data (the gap is what a rule must flag)."""
+    jumps across a gap in the data (the gap is what a rule must flag). At least 1: below the
+    median edge most of the graph's edges go and its paths fall apart, which is only found
+    after round 0 has trained."""
     spacing: PositiveFloat = 1.0
     """Points along a reference curve, as a fraction of the median k-NN edge apart."""
 
     @model_validator(mode="after")
     def _enough_curves(self) -> ReferenceConfig:
+        if self.nodes <= self.knn:
+            raise ValueError(f"nodes: {self.nodes} nodes cannot each have knn = {self.knn} "
+                             "neighbours; raise stream.reference.nodes above knn")
         least = math.ceil(1 / self.false_alarm - 1)
         if self.curves < least:
             raise ValueError(f"curves: a false_alarm of {self.false_alarm:g} needs at least {least} "
@@ -353,8 +358,9 @@ class StreamConfig(Strict):
     """Most retrainings: round 0 trains on the data set, each later round adds the requested
     demonstrations and retrains; the loop stops early when no trajectory exceeds (under
     ``decision``)."""
-    demo_frames: PositiveInt = 100
-    """Frames of one requested demonstration (the movement between the pair's anchors)."""
+    demo_frames: Annotated[int, Field(ge=2)] = 100
+    """Frames of one requested demonstration (the movement between the pair's anchors; at
+    least 2, its start and its end)."""
     demos_per_request: PositiveInt = 1
     """Demonstrations recorded per exceeding trajectory and round (each with its own noise)."""
     oracle: Literal["simulator", "human"] = "simulator"

@@ -127,6 +127,12 @@ def test_a_stream_flow_rejects_a_dimension_runner_or_rule_it_cannot_use(store, c
     _fails(capsys, ["run", "configs/pendulum-quick.yaml", "--set", "stream.reference.curves=50",
                     "--set", "stream.reference.false_alarm=0.01"],
            "a false_alarm of 0.01 needs at least 99 reference curves")
+    for setting, message in [
+            ("stream.demo_frames=1", "stream.demo_frames: Input should be greater than or equal to 2"),
+            ("stream.reference.max_edge=0.5", "stream.reference.max_edge: Input should be greater"),
+            ("stream.reference.nodes=8", "8 nodes cannot each have knn = 8 neighbours"),
+            ("data.anchors=[40,400,200,280]", "two anchors at one angle (modulo 360°)")]:
+        _fails(capsys, ["run", "configs/pendulum-quick.yaml", "--set", setting], message)
     assert _snapshot(tmp_path, tracker) == before
 
 

@@ -122,6 +122,10 @@ class Pendulum(StreamExperiment):
         def _ranges(self) -> Pendulum.Data:
             if any(a >= b for a, b in self.ranges_deg) or not self.ranges_deg:
                 raise ValueError("ranges_deg must be pairs [a, b] with a < b")
+            turns = [a % 360 for a in self.anchors]
+            if len(set(turns)) != len(turns):
+                raise ValueError(f"anchors {list(self.anchors)}: two anchors at one angle (modulo "
+                                 "360°) make a trajectory that cannot move; give distinct angles")
             return self
 
     def x_reason(self) -> str:
