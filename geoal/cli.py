@@ -419,6 +419,17 @@ def _runner_arguments(parser: argparse.ArgumentParser) -> None:
                         help="run the lanes on an existing Dask cluster")
 
 
+def _port(value: str) -> int:
+    """A TCP port to listen on, 1–65535 (argparse refuses anything else in one line)."""
+    try:
+        port = int(value)
+    except ValueError:
+        port = 0
+    if not 1 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"{value!r} is not a TCP port: give 1–65535")
+    return port
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``geoal`` command line: ``run`` and the tool commands (`_tool_commands`)."""
     parser = argparse.ArgumentParser(prog="geoal", description=__doc__.split("\n\n")[0])
@@ -447,7 +458,7 @@ def _tool_commands(sub) -> None:
     demo.add_argument("--out", help="output folder (default: outputs/<config name>)")
     demo.set_defaults(func=_demo)
     server = sub.add_parser("server", help="a Prefect server on 127.0.0.1 (needed by schedules)")
-    server.add_argument("--port", type=int, default=4200)
+    server.add_argument("--port", type=_port, default=4200)
     server.add_argument("--host", default="127.0.0.1",
                         help="address to bind (0.0.0.0 for workers on other hosts)")
     server.set_defaults(func=_server)
@@ -487,7 +498,7 @@ def _tool_commands(sub) -> None:
                          "the last trained)")
     decide_.set_defaults(func=_decide)
     ui = sub.add_parser("ui", help="open the MLflow UI on the project's store")
-    ui.add_argument("--port", type=int, default=5000)
+    ui.add_argument("--port", type=_port, default=5000)
     ui.set_defaults(func=_ui)
 
 
