@@ -310,7 +310,8 @@ def test_tau_of_follows_the_calibration_rule_and_data(trained_toy):
 
     result, x = trained_toy
     model, z = result.model, result.model.encoder_means(x)
-    mf = log_magnification_factor(model.embedding, z).exp()
+    with torch.no_grad():
+        mf = log_magnification_factor(model.embedding, z).exp()
     cfg = tiny_config()
     assert tau_of(model, z, cfg) == pytest.approx((threshold(mf), threshold(mf)))
     cfg = cfg.model_copy(update={"calibration": CalibrationConfig(
