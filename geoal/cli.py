@@ -421,10 +421,7 @@ def _runner_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _port(value: str) -> int:
     """A TCP port to listen on, 1–65535 (argparse refuses anything else in one line)."""
-    try:
-        port = int(value)
-    except ValueError:
-        port = 0
+    port = int(value) if value.strip().isdigit() else 0
     if not 1 <= port <= 65535:
         raise argparse.ArgumentTypeError(f"{value!r} is not a TCP port: give 1–65535")
     return port

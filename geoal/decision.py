@@ -328,13 +328,10 @@ def calibrate(spec: str | Mapping[str, object], f: Map, latents: torch.Tensor, t
     curves drawn from ``seed``.
 
     Raises:
-        ValueError: the deciding rule needs an encoder that f does not have.
+        ValueError: the deciding rule needs an encoder that f does not have (`RoundTrip`).
     """
     deciding = get_rule(spec)
     encoder = hasattr(f, "reencoded")
-    if deciding.needs_encoder and not encoder:
-        raise ValueError(f"the {deciding.name} rule needs an embedding with an encoder "
-                         "(geoal.model.Embedding.reencoded)")
     rules = {n: RULES[n]() for n in BUILTIN if encoder or not RULES[n].needs_encoder}
     rules[deciding.name] = deciding
     reference: list[Along] = []

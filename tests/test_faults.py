@@ -279,11 +279,11 @@ def _dask_cluster(env: dict, port: int, log: Path):
     own session) as a user starts them for ``--dask-address``; all stopped on leaving."""
     dask = str(Path(sys.executable).with_name("dask"))
     address = f"tcp://127.0.0.1:{port}"
+    commands = [["scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"]]
+    commands += [["worker", address, "--nthreads", "1", "--no-dashboard"]] * 2
     with open(log, "ab") as out:
-        start = lambda *cmd: subprocess.Popen([dask, *cmd], env=env, stdout=out,  # noqa: E731
-                                              stderr=subprocess.STDOUT, start_new_session=True)
-        procs = [start("scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard")]
-        procs += [start("worker", address, "--nthreads", "1", "--no-dashboard") for _ in range(2)]
+        procs = [subprocess.Popen([dask, *cmd], env=env, stdout=out, stderr=subprocess.STDOUT,
+                                  start_new_session=True) for cmd in commands]
     try:
         from distributed import Client
 

@@ -224,7 +224,7 @@ def _discrete(f: Map, start: torch.Tensor, opts: GeodesicOptions):
         r = y[1:] - y[:-1]
         return scale * float(r.pow(2).sum()), float(r.norm(dim=-1).sum())  # energy, length
 
-    def energy(points: torch.Tensor) -> tuple[float, float]:
+    def evaluate(points: torch.Tensor) -> tuple[float, float]:  # energy, length of a trial curve
         with torch.no_grad():
             return measured(f(subdivide(points, s)).double())
 
@@ -241,7 +241,7 @@ def _discrete(f: Map, start: torch.Tensor, opts: GeodesicOptions):
         if lam is None:
             lam = 1e-4 * float(H.diagonal().mean().clamp(min=1e-300))
         step, (e_step, length_step), lam = _damped_step(
-            H, g, lam, lambda delta, p=p: energy(_moved(p, delta)), (e, length), scale)
+            H, g, lam, lambda delta, p=p: evaluate(_moved(p, delta)), (e, length), scale)
         if step is None:  # no damping lowers the energy: a minimum to working precision
             break
         iters += 1
@@ -262,22 +262,22 @@ def _moved(p: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
     return out
 
 
-def _damped_step(H: torch.Tensor, g: torch.Tensor, lam: float, energy, current: tuple,
+def _damped_step(H: torch.Tensor, g: torch.Tensor, lam: float, evaluate, current: tuple,
                  scale: float):
     """One Levenberg–Marquardt step: solve (H + λI) δ = −g, raising λ (by 2, 4, 8, … ×) until
-    the energy of ``energy(δ)`` — (energy, anything measured with it) — is below the current
-    one, ``current[0]``; after a step that is, λ follows Nielsen's update from the ratio of the
-    actual to the predicted decrease.
+    ``evaluate(δ)`` — (energy, anything measured with it) — has an energy below the current
+    one, ``current[0]``; after a step that does, λ follows Nielsen's update from the ratio of
+    the actual to the predicted decrease.
 
     Returns:
-        (δ, what ``energy(δ)`` returned, the next λ), or (None, ``current``, λ) when no damping
-        below 1e300 finds a lower energy.
+        (δ, what ``evaluate(δ)`` returned, the next λ), or (None, ``current``, λ) when no
+        damping below 1e300 finds a lower energy.
     """
     eye = torch.eye(len(g), dtype=H.dtype)
     e, grow = current[0], 2.0
     while lam < 1e300:
         delta = torch.linalg.solve(H + lam * eye, -g)  # (n,)
-        trial = energy(delta)
+        trial = evaluate(delta)
         if trial[0] < e:
             gain = float(-(g @ delta) - 0.5 * delta @ (H @ delta))  # of ½ Σ ‖r‖²
             rho = (e - trial[0]) / (2 * scale * max(gain, 1e-300))  # actual / predicted
@@ -393,8 +393,8 @@ def geodesic(
     if length > start_length:  # never return a curve longer than the one it started from
         curve = start
         length, t, mf, spacing = _measure(f, curve, opts)
-    if method != "nn" and curve is not start and trace:  # ``discrete``'s last energy is the curve's
-        energy = trace[-1]
+    if method in ("graph+discrete", "discrete") and curve is not start:
+        energy = trace[-1]  # `_discrete`'s last energy is the returned curve's
     else:
         with torch.no_grad():
             energy = float(curve_energy(f, subdivide(curve, opts.energy_subdivisions)))

@@ -38,14 +38,13 @@ from geoal.tracking.store import (
     client,
     experiment_url,
     experiments,
-    flatten,
     run_config,
     run_seconds,
     run_tags,
     run_url,
     ui_base,
 )
-from geoal.tracking.tracker import Tracker
+from geoal.tracking.tracker import Tracker, flatten
 
 __all__ = [
     "COMPARE_DIGEST", "CONFIG_DIGEST", "CURVES", "DESCRIPTION", "EXPERIMENT_KIND", "FLOW_RUN",

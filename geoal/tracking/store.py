@@ -13,7 +13,7 @@ import logging
 import tempfile
 import time
 import urllib.request
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from pathlib import Path
 from typing import TypeVar
 from urllib.parse import urlparse
@@ -242,22 +242,3 @@ def run_url(uri: str, experiment_id: str, run_id: str) -> str:
     shows it in the GenAI view's side bar)."""
     return (f"{ui_base(uri)}/#/experiments/{experiment_id}/runs/{run_id}"
             "?workflowType=machine_learning")
-
-
-def flatten(tree: Mapping, prefix: str = "") -> dict[str, object]:
-    """{"a": {"b": 1}} → {"a.b": 1} (lists and tuples kept as values)."""
-    out: dict[str, object] = {}
-    for key, value in tree.items():
-        name = f"{prefix}{key}"
-        if isinstance(value, Mapping):
-            out.update(flatten(value, f"{name}."))
-        else:
-            out[name] = value
-    return out
-
-
-def _finite(value: float) -> bool:
-    try:
-        return value == value and abs(float(value)) != float("inf")
-    except (TypeError, ValueError):
-        return False

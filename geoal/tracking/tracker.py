@@ -23,12 +23,10 @@ from geoal.tracking.store import (
     MAX_TAG_VAL_LENGTH,
     PARENT_RUN,
     ROLE,
-    _finite,
     _retry,
     _unreachable,
     artifact_root,
     client,
-    flatten,
 )
 
 
@@ -235,3 +233,22 @@ class Tracker(Queries):
             _finite(v) for k in keys for v in curves[k]) else None
         if text is not None and len(text) <= MAX_TAG_VAL_LENGTH:
             self.client.set_tag(run_id, CURVES, text)
+
+
+def flatten(tree: Mapping, prefix: str = "") -> dict[str, object]:
+    """{"a": {"b": 1}} → {"a.b": 1} (lists and tuples kept as values)."""
+    out: dict[str, object] = {}
+    for key, value in tree.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            out.update(flatten(value, f"{name}."))
+        else:
+            out[name] = value
+    return out
+
+
+def _finite(value: float) -> bool:
+    try:
+        return value == value and abs(float(value)) != float("inf")
+    except (TypeError, ValueError):
+        return False
