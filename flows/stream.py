@@ -22,21 +22,8 @@ from prefect import flow, task
 from prefect.cache_policies import NO_CACHE
 from prefect.task_runners import ThreadPoolTaskRunner
 
-from flows import human
-from flows.common import (
-    DATA,
-    RunResult,
-    backfill,
-    data_task,
-    flow_run_name,
-    open_run,
-    publish,
-    register,
-    repeat_of,
-    running,
-    setup,
-    summarize,
-)
+from flows import common, human
+from flows.common import RunResult
 from geoal import report
 from geoal.config import ExperimentConfig
 from geoal.experiments import experiment
@@ -69,22 +56,22 @@ def oracle_of(cfg: ExperimentConfig, world: Oracle) -> Oracle:
 def stream_task(config: ExperimentConfig, folder: str, uri: str, run_id: str, data: str) -> str:
     """The stream loop, each round logged to the parent run as it finishes (metrics, figures,
     its model); then the run's figures, files and demonstrations."""
-    cfg = setup(config)
+    cfg = common.setup(config)
     exp, store, tracker = experiment(cfg), RunStore(folder), Tracker(config.name, uri)
-    x0 = RunStore(data).arrays(DATA)["initial"]
+    x0 = RunStore(data).arrays(common.DATA)["initial"]
     logged = tracker.steps(run_id, "n_demonstrations")
 
     def on_round(record: StreamRound) -> None:
         tracker.log_metrics(run_id, record.metrics(), step=record.round)
         logged.add(record.round)
-        publish(tracker, run_id, exp.round_figures(record), store.round_dir(record.round),
-                round_name(record.round))
+        common.publish(tracker, run_id, exp.round_figures(record),
+                       store.round_dir(record.round), round_name(record.round))
         tracker.log_model(run_id, record.fit.model, model_name(record.round), x0[:5],
                           step=record.round)
 
     run_stream(cfg, x0, oracle_of(cfg, exp.oracle), store, cfg.seed, on_round, exp.round_metrics)
     rounds = store.table(ROUNDS)
-    backfill(tracker, run_id, rounds, logged)
+    common.backfill(tracker, run_id, rounds, logged)
     for name in ("rounds.csv", "trajectories.csv", "demos.npz"):
         if (store.folder / name).exists():
             tracker.log_file(run_id, store.folder / name)
@@ -92,11 +79,12 @@ def stream_task(config: ExperimentConfig, folder: str, uri: str, run_id: str, da
         tracker.log_datasets(run_id, {"demonstrations": demos["observations"]},
                              (store.folder / "demos.npz").absolute().as_uri(),
                              {"demonstrations": "training"})
-    publish(tracker, run_id, exp.final_figures(store, int(rounds["round"].max())), store.folder)
+    common.publish(tracker, run_id, exp.final_figures(store, int(rounds["round"].max())),
+                   store.folder)
     return folder
 
 
-@flow(name="stream-active-learning", flow_run_name=flow_run_name,
+@flow(name="stream-active-learning", flow_run_name=common.flow_run_name,
       task_runner=ThreadPoolTaskRunner(max_workers=1))
 def stream_active_learning(config: ExperimentConfig, uri: str | None = None,
                            outputs: str | None = None, fresh: bool = False,
@@ -117,25 +105,25 @@ def stream_active_learning(config: ExperimentConfig, uri: str | None = None,
         skip_repeats: return the finished run this one would repeat bit for bit, doing nothing
             (`flows.common.repeat_of`; scheduled runs).
     """
-    cfg = setup(config)
+    cfg = common.setup(config)
     experiment(cfg).check()
-    if skip_repeats and not fresh and (done := repeat_of(cfg, uri, outputs)) is not None:
+    if skip_repeats and not fresh and (done := common.repeat_of(cfg, uri, outputs)) is not None:
         return done
-    tracker, run = open_run(cfg, "stream", uri, outputs, fresh, other_version)
+    tracker, run = common.open_run(cfg, "stream", uri, outputs, fresh, other_version)
     log.info("parent run %s: up to %d retrainings → %s", run.parent_run_id, cfg.stream.rounds,
              run.path)
-    with running(tracker, run):
-        data = data_task.submit(cfg, str(run.path), tracker.uri, [run.parent_run_id])
+    with common.running(tracker, run):
+        data = common.data_task.submit(cfg, str(run.path), tracker.uri, [run.parent_run_id])
         folder = RunStore(stream_task.submit(cfg, str(run.path), tracker.uri,
                                              run.parent_run_id, data).result())
         rounds, trajectories = folder.table(ROUNDS), folder.table(TRAJECTORIES)
         headline = report.stream_headline(rounds, cfg.stream.rounds)
-        summarize(tracker, run, cfg, headline, report.stream_table(rounds, trajectories))
+        common.summarize(tracker, run, cfg, headline, report.stream_table(rounds, trajectories))
         registered = ""
         if register_as:
             last = int(rounds["round"].max())
-            registered = register(tracker, tracker.logged_model(run.parent_run_id, model_name(last)),
-                                  register_as)
+            model = tracker.logged_model(run.parent_run_id, model_name(last))
+            registered = common.register(tracker, model, register_as)
     tables = {ROUNDS: rounds.to_dict(orient="records"),
               TRAJECTORIES: trajectories.to_dict(orient="records")}
     extra = [c for c in (tables[TRAJECTORIES][0] if tables[TRAJECTORIES] else {})

@@ -93,12 +93,15 @@ def native_bf16_flags() -> list[str] | None:
 
 @dataclass(frozen=True)
 class Timings:
-    """One training step (forward + backward of the bound) of the probe's model, each precision."""
+    """One training step (forward + backward of the bound) of the probe's model, each precision.
+
+    Attributes:
+        fp32_ms: best of the timed steps in float32, milliseconds.
+        bf16_ms: best of the timed steps under bf16 autocast (``bf16-mixed``), milliseconds.
+    """
 
     fp32_ms: float
-    """Best of the timed steps in float32, milliseconds."""
     bf16_ms: float
-    """Best of the timed steps under bf16 autocast (``bf16-mixed``), milliseconds."""
 
     @property
     def speed_up(self) -> float:

@@ -5,21 +5,8 @@ section of the config, its pre-run checks, its data, and — for a stream experi
 oracle, its extra per-round metrics and its figures. The loops (`geoal.pool`, `geoal.stream`)
 and the flows are the same for every experiment.
 
-    @register
-    class Circle(StreamExperiment):
-        kind = "circle"
-        x_dim = 2
-
-        class Data(DataSection):
-            kind: Literal["circle"] = "circle"
-            n: PositiveInt = 500
-            \"\"\"Points on the circle.\"\"\"
-
-        def initial_data(self): ...      # (N, D) float32
-        def make_oracle(self): ...       # a geoal.oracle.Oracle
-
-is the whole of a new stream experiment (`tests/test_experiments.py` runs one through the real
-stream flow).
+How to add one, in one file: docs/ARCHITECTURE.md, "How to add an experiment"
+(`tests/test_experiments.py` adds one and runs it through the real stream flow).
 """
 
 from __future__ import annotations

@@ -11,7 +11,8 @@ from geoal.experiments.base import FileData, PoolExperiment, register
 
 @register
 class Npz(PoolExperiment):
-    """Pool-based active learning on a user's arrays."""
+    """Pool-based active learning on a user's arrays: trained on ``train``, scored on ``test``,
+    acquired from ``pool`` (no region labels, so the test error is reported over all of it)."""
 
     kind = "npz"
 
