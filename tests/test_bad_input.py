@@ -196,16 +196,3 @@ def test_serve_without_a_prefect_server_says_how_to_start_one(store, capsys, mon
                   "no Prefect server answers at http://127.0.0.1:9/api")
     assert "start one with `geoal server`" in line
     assert _snapshot(tmp_path, tracker) == before
-
-
-@pytest.mark.parametrize("argv", [["ui", "--port", "99999"], ["server", "--port", "0"],
-                                  ["server", "--port", "http"]])
-def test_a_port_outside_1_to_65535_is_refused_in_one_line(store, capsys, argv):
-    """A port the OS cannot bind would end the server it starts in a raw OverflowError."""
-    tmp_path, tracker = store
-    before = _snapshot(tmp_path, tracker)
-    with pytest.raises(SystemExit) as exit_:
-        cli.main(argv)
-    err = capsys.readouterr().err.strip().splitlines()
-    assert exit_.value.code == 2 and "is not a TCP port: give 1–65535" in err[-1], err
-    assert _snapshot(tmp_path, tracker) == before

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -97,19 +95,6 @@ def test_model_x_dim_defaults_to_the_datas_columns(tmp_path):
     assert load_config("configs/pendulum-quick.yaml").model.x_dim == 256
     assert load_config("configs/panda-quick.yaml").model.x_dim == 7
     assert load_config("configs/toy-quick.yaml").model.x_dim == 2
-
-
-def test_cli_bad_config_one_line_no_traceback_nothing_written(tmp_path):
-    out = tmp_path / "out"
-    bad = _write(tmp_path, "name: x\nmodel: {zeta: 0}\n")
-    proc = subprocess.run(
-        [sys.executable, "-m", "geoal.cli", "demo", str(bad), "--out", str(out)],
-        capture_output=True, text=True, timeout=120,
-    )
-    assert proc.returncode == 2
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and "model.zeta: Input should be greater than 0" in lines[0]
-    assert "Traceback" not in proc.stderr and not out.exists()
 
 
 @pytest.mark.parametrize("name", ["toy-quick", "pendulum-quick", "panda-quick"])

@@ -1,6 +1,7 @@
-"""Nothing escapes the outputs root, and no run is continued by other code: names from a config
-follow one rule (`geoal.config.NAME_RULE`) checked before anything is written, every derived
-folder is resolved inside the root, and run.json records the code that made the run."""
+"""Which folder a run owns (`geoal.runs`), and nothing escapes the outputs root: names from a
+config follow one rule (`geoal.config.NAME_RULE`) checked before anything is written, every
+derived folder is resolved inside the root, run.json records the code that made the run, and no
+run is continued by other code."""
 
 from __future__ import annotations
 
