@@ -1,9 +1,12 @@
 # configs/toy.yaml with 20 seeds instead of 5: enough paired lanes for the paired
 # test of MF's AUC advantage over random and max-entropy. 20 × (1 + 7 × 7) = 1 000 trainings from
-# scratch, 4 × configs/toy.yaml's: ≈ 10 h in float32 on a 2-core AMD EPYC (37 s a training).
+# scratch, 4 × configs/toy.yaml's. Two Dask workers of one torch thread each: on a 2-core AMD EPYC
+# in float32 a toy step takes 42 ms on each of two one-thread processes running at once (21 ms of
+# machine time) against 23–27 ms on one process of two threads, so the run is ≈ 8 h there
+# instead of ≈ 10 h (docs/reports/toy.md).
 name: toy-20
 seed: 0
-torch_threads: 2
+torch_threads: 1
 data:
   kind: toy
   n_train: 3300
@@ -31,3 +34,6 @@ acquisition:
   seeds: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19]
   k: 10
   rounds: 7
+runner:
+  kind: dask
+  workers: 2
