@@ -92,7 +92,10 @@ def test_concurrent_writers_lose_no_metric_point(tmp_path, sqlite_store):
     parent = tracker.start_parent("writers", {"n": 1})
     runs = [tracker.start_child(parent, f"w{i}", {"seed": i}) for i in range(4)]
     n = 60
-    ctx = multiprocessing.get_context("spawn")
+    # separate processes, each with its own connections to the store; forked from one server that
+    # imported geoal.tracking (MLflow) once, never from this process, whose store is open
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload(["geoal.tracking"])
     procs = [ctx.Process(target=_writer, args=(uri, run_id, n)) for run_id in runs]
     for p in procs:
         p.start()
