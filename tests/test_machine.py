@@ -15,7 +15,7 @@ from geoal.config_loader import load_config
 from geoal.errors import RunError
 from tests.conftest import tiny_config
 from tests.test_bad_input import _fails, _snapshot, store  # noqa: F401 — the fixture
-from tests.test_containment import _unfinished_run
+from tests.test_runs import _unfinished_run
 
 AVX512_ONLY = "fpu sse sse2 avx avx2 avx512f avx512bw avx512vl avx512_vnni"  # the Xeon
 AMX = AVX512_ONLY + " avx512_bf16 amx_bf16 amx_tile"
