@@ -2,7 +2,7 @@
 # strategies (mf_diverse left out: worse than mf at p = 0.009 in docs/reports/toy.md) on six
 # seeds: 6 × (1 + 6 × 3) = 114 trainings, a paired comparison of the new strategies that fits a
 # 2-core machine without native bf16 (≈ 22 s a training on one float32 thread of an AMD EPYC,
-# two Dask workers; configs/toy-20.yaml, the paper's budget on 20 seeds, is ≈ 10 h there).
+# two Dask workers; configs/toy-20.yaml, the paper's budget on 20 seeds, is ≈ 8 h there).
 # Results: docs/reports/toy.md.
 name: toy-quick-6
 seed: 0
