@@ -24,23 +24,8 @@ from prefect.cache_policies import NO_CACHE
 from prefect.futures import as_completed
 from prefect.task_runners import ThreadPoolTaskRunner
 
-from flows.common import (
-    DATA,
-    RunResult,
-    backfill,
-    data_task,
-    end_status,
-    flow_run_name,
-    lane_runner,
-    next_seeds,
-    open_run,
-    publish,
-    register,
-    repeat_of,
-    running,
-    setup,
-    summarize,
-)
+from flows import common
+from flows.common import RunResult
 from geoal import report
 from geoal.acquisition import get_strategy
 from geoal.config import ExperimentConfig
@@ -60,7 +45,7 @@ FINAL_MODEL = "final_model"
 
 def run_data(folder: str | Path) -> Dataset:
     """The data set the run's data task wrote."""
-    return Dataset.from_arrays(RunStore(folder).arrays(DATA))
+    return Dataset.from_arrays(RunStore(folder).arrays(common.DATA))
 
 
 @task(cache_policy=NO_CACHE, task_run_name="round0-seed{seed}")
@@ -68,7 +53,7 @@ def round_zero(config: ExperimentConfig, seed: int, folder: str, data: str, uri:
                run_id: str) -> str:
     """Train, calibrate and evaluate a seed's round-0 model for its lanes (kept from an earlier,
     interrupted flow run if it finished there); the model is logged on the parent run."""
-    cfg = setup(config)
+    cfg = common.setup(config)
     store, dataset = RunStore(folder), run_data(data)
     fit, earlier = store.fit_or_load(0, training_set(dataset, []),
                                      lambda: fit_round(cfg, dataset, [], seed))
@@ -88,7 +73,7 @@ def lane_task(config: ExperimentConfig, lane: Lane, round0: str, folder: str, da
     """Rounds 0..R of one lane, each round logged to the lane's child run as it finishes;
     rounds an interrupted flow run finished are kept (and logged if their write was lost). The
     final model is logged on the lane's run (``final_model``)."""
-    cfg = setup(config)
+    cfg = common.setup(config)
     dataset = run_data(data)
     tracker = Tracker(cfg.name, uri)
     logged = tracker.steps(run_id, "n_train")
@@ -101,7 +86,7 @@ def lane_task(config: ExperimentConfig, lane: Lane, round0: str, folder: str, da
     try:
         zero = RunStore(round0).load_fit(0, training_set(dataset, []))
         rounds = run_lane(cfg, dataset, strategy, lane, zero, RunStore(folder), on_round)
-        backfill(tracker, run_id, rounds, logged)
+        common.backfill(tracker, run_id, rounds, logged)
         tracker.log_curves(run_id, rounds, report.ERROR)  # for `geoal compare`, one query
         for name in ("acquired.csv", "rounds.csv"):
             tracker.log_file(run_id, Path(folder) / name)
@@ -109,7 +94,7 @@ def lane_task(config: ExperimentConfig, lane: Lane, round0: str, folder: str, da
         final, _ = load_model(Path(folder if last else round0) / round_name(last) / "model.pt")
         tracker.log_model(run_id, final, FINAL_MODEL, dataset.test[:5], step=last)
     except BaseException as exc:
-        tracker.end(run_id, end_status(exc))
+        tracker.end(run_id, common.end_status(exc))
         raise
     tracker.end(run_id)
     return folder
@@ -121,7 +106,7 @@ def comparison(config: ExperimentConfig, folder: str, uri: str, parent: str,
     """Tables, figures and metrics of the comparison on the parent run; the comparison's
     records. A task, not flow code: torch work in the flow's main thread would slow every later
     task thread's training 3–4× (two OpenMP teams on the same cores; measured)."""
-    cfg, out, tracker = setup(config), Path(folder), Tracker(config.name, uri)
+    cfg, out, tracker = common.setup(config), Path(folder), Tracker(config.name, uri)
     stores = [RunStore(f) for f in lane_folders]
     rounds = pd.concat([s.table(ROUNDS) for s in stores], ignore_index=True)
     acquired = pd.concat([s.table(ACQUIRED) for s in stores], ignore_index=True)
@@ -137,11 +122,11 @@ def comparison(config: ExperimentConfig, folder: str, uri: str, parent: str,
     exp = experiment(cfg)
     dataset = run_data(data)
     zero = RunStore(out / f"seed-{cfg.acquisition.seeds[0]}").load_fit(0, training_set(dataset, []))
-    publish(tracker, parent, exp.figures(dataset, rounds, acquired, zero), out)
+    common.publish(tracker, parent, exp.figures(dataset, rounds, acquired, zero), out)
     return table.to_dict(orient="records")
 
 
-@flow(name="pool-active-learning", flow_run_name=flow_run_name,
+@flow(name="pool-active-learning", flow_run_name=common.flow_run_name,
       task_runner=ThreadPoolTaskRunner(max_workers=1))
 def pool_active_learning(config: ExperimentConfig, uri: str | None = None,
                          outputs: str | None = None, fresh: bool = False,
@@ -167,30 +152,31 @@ def pool_active_learning(config: ExperimentConfig, uri: str | None = None,
         skip_repeats: return the finished run this one would repeat bit for bit, doing nothing
             (`flows.common.repeat_of`; scheduled runs).
     """
-    cfg = setup(config)
+    cfg = common.setup(config)
     experiment(cfg).check()  # bad data, strategies or budget fail here, before any run exists
     if seeds_per_run:
-        cfg = next_seeds(cfg, uri, seeds_per_run)
-    if skip_repeats and not fresh and (done := repeat_of(cfg, uri, outputs)) is not None:
+        cfg = common.next_seeds(cfg, uri, seeds_per_run)
+    if skip_repeats and not fresh and (done := common.repeat_of(cfg, uri, outputs)) is not None:
         return done
     acq, keys = cfg.acquisition, lanes(cfg)
-    tracker, run = open_run(cfg, "pool", uri, outputs, fresh, other_version, children={
+    tracker, run = common.open_run(cfg, "pool", uri, outputs, fresh, other_version, children={
         lane.name: {"strategy": lane.strategy, "seed": lane.seed} for lane in keys})
     out = run.path
     log.info("parent run %s: %d strategies × %d seeds × %d rounds → %s", run.parent_run_id,
              len(acq.strategies), len(acq.seeds), acq.rounds, out)
-    with running(tracker, run):
+    with common.running(tracker, run):
         _run_lanes(cfg, tracker.uri, run, keys)
         records = comparison.submit(cfg, str(out), tracker.uri, run.parent_run_id,
                                     [str(out / lane.name) for lane in keys], str(out)).result()
         table = pd.DataFrame(records)
         headline = report.headline(table)
-        summarize(tracker, run, cfg, headline, table[[c for c in report.SUMMARY if c in table]])
+        shown = table[[c for c in report.SUMMARY if c in table]]
+        common.summarize(tracker, run, cfg, headline, shown)
         registered = ""
         if register_as:
             best = best_lane(RunStore(out).table(ROUNDS))  # every lane's, the comparison's
-            registered = register(tracker, tracker.logged_model(run.children[best], FINAL_MODEL),
-                                  register_as)
+            model = tracker.logged_model(run.children[best], FINAL_MODEL)
+            registered = common.register(tracker, model, register_as)
     log.info("%s: %s", cfg.name, headline)
     return RunResult(run.parent_run_id, tracker.experiment_id, str(out), run.resumed,
                      {"comparison": records}, "comparison", report.SUMMARY, headline, registered)
@@ -200,9 +186,10 @@ def _run_lanes(cfg: ExperimentConfig, uri: str, run, keys: list[Lane]) -> None:
     """The data task, each seed's round 0 and every lane, on the config's task runner (lanes
     in parallel on Dask), logging the lanes as they finish."""
     out = run.path
-    with lane_runner(cfg) as (runner, task_cfg):
-        data = runner.submit(data_task, {"config": task_cfg, "folder": str(out), "uri": uri,
-                                         "run_ids": [run.parent_run_id, *run.children.values()]})
+    with common.lane_runner(cfg) as (runner, task_cfg):
+        data = runner.submit(common.data_task, {
+            "config": task_cfg, "folder": str(out), "uri": uri,
+            "run_ids": [run.parent_run_id, *run.children.values()]})
         zero = {seed: runner.submit(round_zero, {
             "config": task_cfg, "seed": seed, "folder": str(contained(out, f"seed-{seed}")),
             "data": data, "uri": uri, "run_id": run.parent_run_id})
