@@ -6,7 +6,8 @@ and after — two clones, the same config file, the same ``torch_threads`` — t
     .venv/bin/python benchmarks/same_tables.py BEFORE/outputs/toy-quick AFTER/outputs/toy-quick
 
 Each argument is a run folder (holding run.json) or a config's outputs folder (its newest run).
-Columns or arrays only one side has (a feature added in between) are listed, not compared.
+Columns, arrays or files only one side has (a feature added in between) are listed, not
+compared.
 Exits 0 when everything shared is bit-identical, else 1.
 """
 
@@ -69,6 +70,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{rel}: {len(keys)} arrays compared: "
               + ("identical" if not differ else "DIFFER in " + ", ".join(differ)))
         same &= not differ
+    for pattern in ("*.csv", "*.npz"):  # a file one side lacks is said, not compared
+        both = set(shared(a, b, pattern))
+        for side, folder in (("before", a), ("after", b)):
+            for rel in sorted({p.relative_to(folder) for p in folder.rglob(pattern)} - both):
+                print(f"{rel}: only {side} has it")
     print("bit-identical" if same else "not identical")
     return 0 if same else 1
 

@@ -1,9 +1,8 @@
 # configs/toy.yaml with 20 seeds instead of 5: enough paired lanes for the paired
 # test of MF's AUC advantage over random and max-entropy. 20 × (1 + 7 × 7) = 1 000 trainings from
 # scratch, 4 × configs/toy.yaml's. Two Dask workers of one torch thread each: on a 2-core AMD EPYC
-# in float32 a toy step takes 42 ms on each of two one-thread processes running at once (21 ms of
-# machine time) against 23–27 ms on one process of two threads, so the run is ≈ 8 h there
-# instead of ≈ 10 h (docs/reports/toy.md).
+# in float32 that trains faster than one process of two threads, ≈ 8 h for the run instead of
+# ≈ 10 h (measured: docs/reports/toy.md, "The 20-seed run").
 name: toy-20
 seed: 0
 torch_threads: 1
