@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import multiprocessing
 import os
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -344,21 +345,41 @@ def lane_runner(cfg: ExperimentConfig) -> Iterator[tuple[TaskRunner, ExperimentC
     workers, threads = dask_layout(cfg)
     with get_client(sync_client=True) as client:
         api = str(client.api_url)
-    saved = os.environ.get("PREFECT_API_URL")
-    os.environ["PREFECT_API_URL"] = api  # inherited by the worker processes
-    try:
-        kwargs = {"n_workers": workers, "threads_per_worker": 1, "processes": True,
-                  "dashboard_address": ":0", "silence_logs": logging.WARNING}
-        log.info("dask LocalCluster: %d workers × %d torch threads", workers, threads)
-        task_cfg = cfg.model_copy(update={
-            "torch_threads": threads, "train": cfg.train.model_copy(update={"progress_bar": False})})
-        with DaskTaskRunner(cluster_kwargs=kwargs) as runner:
-            yield runner, task_cfg
-    finally:
-        if saved is None:
-            os.environ.pop("PREFECT_API_URL", None)
-        else:
-            os.environ["PREFECT_API_URL"] = saved
+    # the workers' environment is this process's, with this flow's Prefect API (also the
+    # temporary one): a forked worker would otherwise have the fork server's, as it was when
+    # the server started
+    kwargs = {"n_workers": workers, "threads_per_worker": 1, "processes": True,
+              "dashboard_address": ":0", "silence_logs": logging.WARNING,
+              "env": {**os.environ, "PREFECT_API_URL": api}}
+    log.info("dask LocalCluster: %d workers × %d torch threads", workers, threads)
+    task_cfg = cfg.model_copy(update={
+        "torch_threads": threads, "train": cfg.train.model_copy(update={"progress_bar": False})})
+    with _forked_workers(), DaskTaskRunner(cluster_kwargs=kwargs) as runner:
+        yield runner, task_cfg
+
+
+#: What a LocalCluster's fork server imports once for all its workers: the tasks' modules.
+WORKER_PRELOAD = ("distributed", "flows.common", "geoal.model.training")
+
+
+@contextlib.contextmanager
+def _forked_workers() -> Iterator[None]:
+    """A LocalCluster's worker processes forked from one fork server that has imported
+    `WORKER_PRELOAD`, instead of spawned (Dask's default).
+
+    A spawned worker imports torch, Lightning, MLflow and Prefect itself (two at once on two
+    cores: ≈ 10 s before the first task runs) and finalises its interpreter on exit (the
+    nanny's "still alive after 4.0 seconds, killing"); a forked one has them imported and
+    leaves with ``os._exit`` (docs/speed.md). The fork server has started no torch threads, so
+    forking it is safe. Held while the cluster runs: a worker the nanny restarts is forked too.
+    """
+    import dask
+    from distributed.utils import get_mp_context
+
+    with dask.config.set({"distributed.worker.multiprocessing-method": "forkserver"}):
+        get_mp_context()  # Dask's own preload list, set once per process, then extended here
+        multiprocessing.get_context("forkserver").set_forkserver_preload(list(WORKER_PRELOAD))
+        yield
 
 
 @task(cache_policy=NO_CACHE, task_run_name="data")

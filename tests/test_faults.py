@@ -208,20 +208,20 @@ def test_two_runs_of_one_config_at_once(reference, tmp_path):
 
 
 def _dask_workers(proc: subprocess.Popen) -> list:
-    """The LocalCluster's worker processes under ``proc`` (spawned by the run, or by a nanny)."""
+    """The LocalCluster's worker processes under ``proc``: the children of the run's fork
+    server (`flows.common` forks them; a nanny's replacement too)."""
     import psutil
 
-    def spawned(p) -> bool:
+    def server(p) -> bool:
         try:
-            return "spawn_main" in " ".join(p.cmdline())
+            return "multiprocessing.forkserver" in " ".join(p.cmdline())
         except psutil.Error:  # gone, or a zombie, since it was listed
             return False
 
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
         kids = psutil.Process(proc.pid).children(recursive=True)
-        spawn = [k for k in kids if spawned(k)]  # a nanny's worker is its spawned child
-        workers = [k for k in spawn if not any(spawned(c) for c in k.children())]
+        workers = [w for s in kids if server(s) for w in s.children()]
         if len(workers) >= 2:
             return workers
         time.sleep(0.2)

@@ -35,18 +35,18 @@ def both_runners(prefect_api, tmp_path_factory, sqlite_store):
     out = {kind: pool_active_learning(cfg.model_copy(update={"runner": r}),
                                       uri=uri, outputs=str(root / kind), fresh=True)
            for kind, r in runners.items()}
-    # an existing cluster (--dask-address): its workers get the Prefect API from the environment
+    # an existing cluster (--dask-address): its workers get the Prefect API from their
+    # environment; forked from the fork server the dask run started (its modules imported)
+    import dask
     from distributed import LocalCluster
     from prefect.settings import PREFECT_API_URL
 
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("PREFECT_API_URL", PREFECT_API_URL.value())
-        with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                          dashboard_address=":0") as cluster:
-            c = cfg.model_copy(update={"runner": RunnerConfig(kind="dask",
-                                                              address=cluster.scheduler_address)})
-            out["address"] = pool_active_learning(c, uri=uri,
-                                                  outputs=str(root / "address"), fresh=True)
+    with dask.config.set({"distributed.worker.multiprocessing-method": "forkserver"}), \
+            LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
+                         env={"PREFECT_API_URL": PREFECT_API_URL.value()}) as cluster:
+        c = cfg.model_copy(update={"runner": RunnerConfig(kind="dask",
+                                                          address=cluster.scheduler_address)})
+        out["address"] = pool_active_learning(c, uri=uri, outputs=str(root / "address"), fresh=True)
     return cfg, Tracker(cfg.name, uri), out
 
 
