@@ -358,6 +358,11 @@ class StreamConfig(Strict):
     """Most retrainings: round 0 trains on the data set, each later round adds the requested
     demonstrations and retrains; the loop stops early when no trajectory exceeds (under
     ``decision``)."""
+    warm_start: bool = False
+    """Round r > 0 starts from round r−1's model and trains only the RBF phase, in which the
+    means train too (`geoal.model.training.train_once`), instead of training from scratch as
+    the paper does (the default): the latent layout, and with it the MF scale, carries over
+    from round to round (docs/reports/decisions.md measures it)."""
     demo_frames: Annotated[int, Field(ge=2)] = 100
     """Frames of one requested demonstration (the movement between the pair's anchors; at
     least 2, its start and its end)."""

@@ -429,8 +429,11 @@ def stream_round(cfg: ExperimentConfig, x0: np.ndarray, oracle: Oracle, store: R
     scfg, r = cfg.stream, state.round
     shown = state.shown()
     x = torch.as_tensor(np.concatenate([x0, *(d.demo.observations for d in shown)]), dtype=torch.float32)
-    # every round trains from the same seed: rounds differ only by their data
-    fitted, _ = store.fit_or_load(r, x, lambda: fit(cfg, x, seed, n_initial=len(x0)))
+    # every round trains from the same seed: rounds differ only by their data (and, warm
+    # started — not in the paper, `StreamConfig.warm_start` — by the model they start from)
+    fitted, _ = store.fit_or_load(r, x, lambda: fit(
+        cfg, x, seed, init=round_fit(x0, store, r - 1).model if scfg.warm_start and r else None,
+        n_initial=len(x0)))
     decisions = round_decisions(fitted, scfg, seed, r, len(x0))
     trajs = trajectories(fitted, oracle, scfg, decisions, [d.demo for d in shown])
     exceeding = [k for k, t in enumerate(trajs) if t.exceeds]

@@ -128,6 +128,42 @@ def test_a_plugin_experiment_runs_through_the_stream_flow(arc_run):
                                    "ratio_roundtrip", "off_curve"]
 
 
+def test_a_warm_started_round_starts_from_the_last_rounds_model(tmp_path):
+    """``stream.warm_start``: round 1 is round 0's model trained further on round 1's data (the
+    RBF phase only) — bit for bit what `geoal.fit.fit` makes from it, not the model trained
+    from scratch — and a rerun of round 1 after an interruption, round 0 read back from its
+    files, trains the same model again."""
+    import shutil
+
+    import torch
+
+    from geoal.fit import fit
+    from geoal.store import RunStore
+    from geoal.stream import recorded, round_fit, run_stream
+
+    cfg = arc_config(rounds=1)
+    cfg = cfg.model_copy(update={"stream": cfg.stream.model_copy(update={"warm_start": True})})
+    exp = experiment(cfg)
+    x0, store = exp.initial_data(), RunStore(tmp_path)
+    rounds = run_stream(cfg, x0, exp.make_oracle(), store)
+    assert [r.round for r in rounds] == [0, 1] and rounds[0].requested, "round 0 asked for nothing"
+    demos = [d.demo.observations for d in recorded(store.arrays("demos"))]
+    x1 = torch.as_tensor(np.concatenate([x0, *demos]), dtype=torch.float32)
+    one = round_fit(x0, store, 1).model.state_dict()
+
+    def same(a: dict, b: dict) -> bool:
+        return all(torch.equal(a[k], b[k]) for k in a)
+
+    zero = round_fit(x0, store, 0).model
+    assert same(one, fit(cfg, x1, cfg.seed, init=zero, n_initial=len(x0)).model.state_dict())
+    assert not same(one, fit(cfg, x1, cfg.seed, n_initial=len(x0)).model.state_dict())
+    # interrupted while training round 1: its files gone, round 0's row kept
+    shutil.rmtree(tmp_path / "round-1")
+    store.write("rounds", store.table("rounds").iloc[:1])
+    assert [r.round for r in run_stream(cfg, x0, exp.make_oracle(), store)] == [1]
+    assert same(one, round_fit(x0, store, 1).model.state_dict())
+
+
 def test_a_plugin_is_named_by_module_in_yaml(tmp_path):
     """``kind: module:ClassName`` imports a user's module; the config then holds the plugin's
     own section, validated by its own rules."""
