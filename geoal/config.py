@@ -189,6 +189,13 @@ class TrainConfig(Strict):
     start it curls each arc (measured, see configs/pendulum.yaml)."""
     init_steps: PositiveInt = 1000
     """Adam steps of the ``pca`` initialisation (batches of ``batch_size``)."""
+    warm_phases: Literal["rbf", "both"] = "rbf"
+    """What a training warm-started from an earlier model (``acquisition.warm_start``,
+    ``stream.warm_start``) trains. ``rbf``: the RBF phase only, from the earlier model's RBF head
+    with its centres refreshed. ``both``: the warm-up phase (σ back to the global value, or
+    ``warmup_std``), then a new RBF head and the RBF phase — the means start from the earlier
+    model's instead of ``init``, so the latent layout carries over (a deviation: the paper
+    retrains from scratch)."""
     init_lr: PositiveFloat = 1e-3
     """Learning rate of the ``pca`` initialisation."""
     restarts: PositiveInt = 1
@@ -359,10 +366,9 @@ class StreamConfig(Strict):
     demonstrations and retrains; the loop stops early when no trajectory exceeds (under
     ``decision``)."""
     warm_start: bool = False
-    """Round r > 0 starts from round r−1's model and trains only the RBF phase, in which the
-    means train too (`geoal.model.training.train_once`), instead of training from scratch as
-    the paper does (the default): the latent layout, and with it the MF scale, carries over
-    from round to round (docs/reports/decisions.md measures it)."""
+    """Round r > 0 starts from round r−1's model (trained as ``train.warm_phases`` says) instead
+    of training from scratch as the paper does (the default): the latent layout, and with it the
+    MF scale, carries over from round to round (docs/reports/decisions.md measures it)."""
     demo_frames: Annotated[int, Field(ge=2)] = 100
     """Frames of one requested demonstration (the movement between the pair's anchors; at
     least 2, its start and its end)."""

@@ -55,3 +55,26 @@ def test_a_warm_start_keeps_what_the_model_learned(trained_toy):
     assert reconstruction_error(warm.model, x) == pytest.approx(warm.recon_mse)
     after = result.model.state_dict()
     assert all(torch.equal(before[k], after[k]) for k in before)  # the init is left untouched
+
+
+def test_a_warm_start_of_both_phases_keeps_the_latent_layout(trained_toy):
+    """``train.warm_phases: both``: the warm-up phase (global σ), then a new RBF head and its
+    phase, from the trained model's means and without ``train.init`` — its latents stay where
+    the trained model put them; trained from scratch on the same seed they do not."""
+    from geoal.model import train_iwae
+
+    result, x = trained_toy
+    before = {k: v.clone() for k, v in result.model.state_dict().items()}
+    cfg = tiny_config(rbf_steps=40, warmup_steps=40, warm_phases="both", init="pca", max_retries=0)
+    warm = train_iwae(cfg, x, seed=1, init=result.model)
+    cold = train_iwae(cfg, x, seed=1)
+    assert [h["phase"] for h in warm.history] == [h["phase"] for h in cold.history if h["phase"] != "init"]
+    assert {h["phase"] for h in warm.history} == {"warmup", "rbf"} and warm.model.variance == "rbf"
+    z = result.model.encoder_means(x)
+    spread = (z - z.mean(0)).norm(dim=1).mean()
+    moved = {name: float((r.model.encoder_means(x) - z).norm(dim=1).mean() / spread)
+             for name, r in (("warm", warm), ("cold", cold))}
+    assert moved["warm"] < 0.3 < moved["cold"], moved  # measured: 0.09 and 1.36
+    assert warm.recon_mse < 1.5 * result.recon_mse
+    after = result.model.state_dict()
+    assert all(torch.equal(before[k], after[k]) for k in before)  # the init is left untouched

@@ -188,8 +188,10 @@ def train_once(
 ) -> tuple[IWAE, list[dict]]:
     """One two-phase training from the initialisation given by ``seed``.
 
-    With ``init`` (a warm start, not in the paper): a copy of that model, its α reset to the
-    training α and its centres refreshed on ``x_train``, trained for the RBF phase only.
+    With ``init`` (a warm start, not in the paper; ``train.warm_phases``): a copy of that model,
+    its α reset to the training α. ``rbf``: its centres refreshed on ``x_train``, trained for the
+    RBF phase only. ``both``: its σ back to the global warm-up value, then both phases as from
+    scratch, without ``train.init``.
     ``x_train`` (N, D) and the model live on ``fabric``'s device (None: a float32 CPU Fabric).
     """
     fabric = fabric or L.Fabric(accelerator="cpu", devices=1, precision="32-true")
@@ -199,17 +201,20 @@ def train_once(
         model = copy.deepcopy(init).to(fabric.device).train()
         with torch.no_grad():
             model.rbf.alpha.fill_(cfg.model.alpha)
-        model.refresh_centres(x_train)
-        _fit_rbf_phase(model, cfg.train, x_train, seed, history, fabric)
-        return model.eval(), history
-    model = IWAE(cfg.model).to(fabric.device)
+        if cfg.train.warm_phases == "rbf":
+            model.refresh_centres(x_train)
+            _fit_rbf_phase(model, cfg.train, x_train, seed, history, fabric)
+            return model.eval(), history
+        model.variance = "global"
+    else:
+        model = IWAE(cfg.model).to(fabric.device)
     with torch.no_grad():  # start the warm-up variance low (it learns slowly from neutral)
         std = x_train.std(0).clamp(min=1e-3) * cfg.train.init_std_fraction
         if cfg.train.warmup_std is not None:  # deviation (named in TrainConfig): σ fixed
             std = torch.full_like(std, cfg.train.warmup_std)
         model.log_std_global.copy_(std.log())
     model.log_std_global.requires_grad_(cfg.train.warmup_std is None)
-    if cfg.train.init == "pca":  # deviation (named in TrainConfig.init)
+    if cfg.train.init == "pca" and init is None:  # deviation (named in TrainConfig.init)
         pca_init(model, cfg.train, x_train, seed, history, fabric)
     if cfg.train.warmup_steps:
         _fit(model, cfg.train, x_train, cfg.train.warmup_steps, seed, "warmup", history, fabric)
