@@ -23,6 +23,7 @@ from geoal.data.pendulum import demonstrate, movement, render
 from geoal.errors import ConfigError, DataError
 from geoal.experiments import experiment
 from geoal.oracle import Demonstration, HumanOracle, Oracle, Request, read_demonstration
+from tests.conftest import THREADS
 
 ANCHORS = (40.0, 120.0, 200.0, 280.0)
 
@@ -93,7 +94,7 @@ def user_demos(path: Path, per_arc: int = 10, frames: int = 150, seed: int = 0) 
 def demos_config(tmp_path: Path, data: Path) -> Path:
     """The tiny pendulum of tests/test_stream.py, on a user's file, a person demonstrating."""
     tree = {
-        "name": "my-demos", "torch_threads": 2,
+        "name": "my-demos", "torch_threads": THREADS,  # the test worker's share of the cores
         "data": {"kind": "demos", "path": str(data)},
         "model": {"encoder_hidden": 128, "decoder": "residual", "decoder_hidden": 64,
                   "decoder_layers": 2, "mean_activation": "sigmoid",
@@ -133,15 +134,17 @@ def test_a_users_stream_experiment_reads_its_file_and_needs_a_person(tmp_path):
 # ----------------------------------------------------------------------------- a real server
 
 
-def _paused(name: str, timeout: float, skip_runs=(), not_key: str | None = None):
+def _paused(name: str, timeout: float, skip_runs=(), not_key: str | None = None, done=None):
     """(flow run id, Asked) once a flow run named after config ``name`` (not in ``skip_runs``)
-    is paused with a key other than ``not_key``."""
+    is paused with a key other than ``not_key``; None once ``done()`` is true first."""
     from prefect import get_client
 
     from flows import human
 
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
+        if done is not None and done():
+            return None
         with get_client(sync_client=True) as client:
             runs = [r for r in client.read_flow_runs() if r.name.startswith(name)
                     and r.id not in skip_runs]
@@ -151,6 +154,14 @@ def _paused(name: str, timeout: float, skip_runs=(), not_key: str | None = None)
                 return run.id, asked
         time.sleep(0.5)
     raise AssertionError(f"no paused flow run within {timeout} s")
+
+
+def _round_done(folder: Path, r: int) -> bool:
+    """Round ``r`` of the stream run in ``folder`` has its row (its demonstrations are in)."""
+    import pandas as pd
+
+    path = folder / "rounds.csv"
+    return path.is_file() and (pd.read_csv(path)["round"] == r).any()
 
 
 def _start(cmd: list[str], env: dict, log: Path) -> subprocess.Popen:
@@ -216,10 +227,11 @@ def test_a_person_answers_a_paused_stream_run_through_prefect(tmp_path, monkeypa
                     assert f"as the demonstration of {pending.pair}" in done.stdout
                 else:
                     resume_flow_run(flow_run, run_input={"file": str(path)})
-                try:
-                    _, pending = _paused("my-demos", 20, skip_runs=killed, not_key=pending.key)
-                except AssertionError:  # no further request: the run goes on to round 1
+                nxt = _paused("my-demos", 300, skip_runs=killed, not_key=pending.key,
+                              done=lambda: _round_done(tmp_path / "out" / "my-demos" / parent, 0))
+                if nxt is None:  # no further request: round 0 ended, the run goes on to round 1
                     break
+                _, pending = nxt
                 if len(given) == 1:  # killed after one answer: it is kept, the next is asked
                     second.send_signal(signal.SIGKILL)
                     second.wait()
