@@ -20,7 +20,7 @@ import panda_seeds  # noqa: E402
 import pendulum_seeds  # noqa: E402
 from common import run_rounds  # noqa: E402
 
-COLUMNS = ["config", "warm-up steps", "steps scale", "rule", "seed", "before ok", "after ok", "retrainings", "demos",
+COLUMNS = ["config", "warm-up steps", "steps scale", "warm start", "rule", "seed", "before ok", "after ok", "retrainings", "demos",
            "stopped itself", "wall s"]
 
 
@@ -31,6 +31,8 @@ def row(run_id: str) -> dict:
     out["demos"] = int(rounds.iloc[-1]["n_demonstrations"])
     out["warm-up steps"] = cfg.get("train", {}).get("warmup_steps")
     out["steps scale"] = cfg.get("train", {}).get("steps_scale", "fixed")
+    warm = cfg.get("stream", {}).get("warm_start", False)
+    out["warm start"] = cfg.get("train", {}).get("warm_phases", "rbf") if warm else "no"
     return {k: out.get(k) for k in COLUMNS}
 
 
@@ -39,7 +41,7 @@ def main(run_ids: list[str]) -> None:
 
     table = pd.DataFrame([row(r) for r in run_ids])
     print(markdown(table, digits=3))
-    counts = table.groupby(["config", "warm-up steps", "steps scale", "rule"], sort=False).agg(
+    counts = table.groupby(["config", "warm-up steps", "steps scale", "warm start", "rule"], sort=False).agg(
         seeds=("seed", "size"), before=("before ok", "sum"), after=("after ok", "sum"))
     print()
     print(markdown(counts.reset_index(), digits=3))
