@@ -24,6 +24,10 @@
 #       ≈ 30 images into the 30° gap it crosses, against ≈ 1 500 per 30° of data; the retrained
 #       latent then squeezes the gap and the decoded movement still jumps (3 × 300: 12–49° after
 #       3 retrainings on 5 of 5 seeds)
+#   stream.warm_start, train.warm_phases both — each retraining starts from the last round's
+#       model (its warm-up, then a new RBF head) instead of from scratch: the after-pattern on 1 of
+#       5 seeds at 2 torch threads and 3 of 5 at one, against 0 of 5 and 0 of 5 from scratch, and
+#       never worse paired by seed; from scratch a retraining undid earlier rounds (6° → 62°)
 #   stream.frame_spacing riemannian (the default) — frames at equal length under G, the geodesic
 #       at constant speed
 name: pendulum-quick
@@ -54,11 +58,13 @@ train:
   rbf_phase: variance
   rbf_steps: 500
   centre_refresh_every: 500
+  warm_phases: both
 calibration:
   threshold: quantile
   threshold_quantile: 0.999
 stream:
   decision: stretch
+  warm_start: true
   rounds: 3
   demo_frames: 600
   demos_per_request: 5
