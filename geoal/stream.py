@@ -53,6 +53,7 @@ from geoal.geometry import (
     geodesic,
     resample,
 )
+from geoal.model import load_model
 from geoal.oracle import Demonstration, Oracle
 from geoal.seeding import derive_seed
 from geoal.store import DATA, DEMOS, ROUNDS, TRAJECTORIES, RunStore, write_npz
@@ -432,8 +433,8 @@ def stream_round(cfg: ExperimentConfig, x0: np.ndarray, oracle: Oracle, store: R
     # every round trains from the same seed: rounds differ only by their data (and, warm
     # started — not in the paper, `StreamConfig.warm_start` — by the model they start from)
     fitted, _ = store.fit_or_load(r, x, lambda: fit(
-        cfg, x, seed, init=round_fit(x0, store, r - 1).model if scfg.warm_start and r else None,
-        n_initial=len(x0)))
+        cfg, x, seed, n_initial=len(x0),
+        init=load_model(store.round_dir(r - 1) / "model.pt")[0] if scfg.warm_start and r else None))
     decisions = round_decisions(fitted, scfg, seed, r, len(x0))
     trajs = trajectories(fitted, oracle, scfg, decisions, [d.demo for d in shown])
     exceeding = [k for k, t in enumerate(trajs) if t.exceeds]
