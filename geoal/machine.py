@@ -6,8 +6,11 @@ bf16 support on any AVX-512 CPU and then *emulates* it (measured on an AVX-512 X
 AMX or AVX512_BF16: a 750×512 @ 512×512 matmul 3.6× slower in bf16 than in float32). The first
 run on a machine times one training step of the model's own shapes — forward and backward of
 the IWAE bound, in float32 and under bf16 autocast — and picks ``bf16-mixed`` only where it is
-at least `BF16_SPEED_UP` × faster. The verdict is cached per (CPU model, torch version) in
-`cache_dir`, so every later run, Dask worker and resume on that machine resolves the same way.
+at least `BF16_SPEED_UP` × faster. The verdict is cached per (CPU model, torch version, model
+and batch shapes) in `cache_dir`, so every later run, Dask worker and resume of that config on
+that machine resolves the same way. The shapes belong in the key: on one CPU the verdict differs
+between models (an AMD EPYC with AVX512_BF16: bf16-mixed 1.77× faster on the toy model, 1.02× on
+the pendulum's, docs/speed.md).
 A CPU whose flags show no bf16 hardware at all (`NATIVE_BF16_FLAGS`) is float32 without a
 measurement: there bf16 can only be emulated, and one emulated step takes 0.5–1 s (measured on an
 AVX2 EPYC: 14× float32's), longer than the probe should.
@@ -22,6 +25,7 @@ Imports torch only (and pydantic through `geoal.config`).
 from __future__ import annotations
 
 import functools
+import hashlib
 import json
 import logging
 import os
@@ -130,8 +134,15 @@ def probe(model_cfg: ModelConfig, batch: int, k: int) -> Timings:
     return Timings(**json.loads(done.stdout.strip().splitlines()[-1]))
 
 
-def _cache_key() -> str:
-    return f"{cpu_model()} | torch {torch.__version__}"
+def _shapes(model_cfg: ModelConfig, batch: int, k: int) -> dict:
+    """What the probe's step depends on: the whole model config, the batch and K."""
+    return {"model": model_cfg.model_dump(mode="json"), "batch": batch, "k": k}
+
+
+def _cache_key(shapes: dict) -> str:
+    """``<CPU model> | torch <version> | model <hash of the shapes>``."""
+    digest = hashlib.sha1(json.dumps(shapes, sort_keys=True).encode()).hexdigest()[:12]
+    return f"{cpu_model()} | torch {torch.__version__} | model {digest}"
 
 
 def _read_cache() -> dict:
@@ -156,13 +167,14 @@ def _write_cache(entries: dict) -> None:
 @functools.cache
 def cpu_precision(model_cfg: ModelConfig, batch: int, k: int) -> str:
     """``auto`` on the CPU: float32 where the CPU has no bf16 hardware (`native_bf16_flags`
-    empty), else the cached verdict for this (CPU model, torch version), or a `probe` with these
-    shapes whose verdict is cached. Logs the verdict once per process, in one line."""
+    empty), else the cached verdict for this (CPU model, torch version, shapes), or a `probe`
+    with these shapes whose verdict is cached. Logs the verdict once per process, in one line."""
     if native_bf16_flags() == []:
         log.info("precision auto → 32-true on %s: no native bf16 (none of the CPU flags %s; "
                  "bf16 would be emulated)", cpu_model(), ", ".join(NATIVE_BF16_FLAGS))
         return "32-true"
-    key = _cache_key()
+    shapes = _shapes(model_cfg, batch, k)
+    key = _cache_key(shapes)
     entries = _read_cache()
     entry = entries.get(key)
     if entry is None:
@@ -173,9 +185,7 @@ def cpu_precision(model_cfg: ModelConfig, batch: int, k: int) -> str:
                         "train.precision to skip the probe)", cpu_model(), err)
             return "32-true"
         entry = {**asdict(timings), "precision": choose(timings),
-                 "native_bf16_flags": native_bf16_flags(),
-                 "shapes": {"x_dim": model_cfg.x_dim, "encoder_hidden": model_cfg.encoder_hidden,
-                            "decoder_hidden": model_cfg.decoder_hidden, "batch": batch, "k": k}}
+                 "native_bf16_flags": native_bf16_flags(), "shapes": shapes}
         entries[key] = entry
         _write_cache(entries)
         how = "measured now"

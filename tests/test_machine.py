@@ -1,5 +1,5 @@
 """What ran: ``precision: auto`` decided by the measured step times (injected here, so the
-verdicts are deterministic), cached per (CPU model, torch version); the runtime every run
+verdicts are deterministic), cached per (CPU model, torch version, model shapes); the runtime every run
 records; and a run resumed at another resolved precision refused."""
 
 from __future__ import annotations
@@ -60,24 +60,47 @@ def test_auto_is_float32_on_a_cpu_without_native_bf16_without_measuring(cpu):
     assert probes == []
 
 
+def _keys(tmp_path) -> list[str]:
+    """The cache's keys without their model hash: ``<CPU> | torch <version>``, one per entry."""
+    cached = json.loads((tmp_path / "cache" / machine.CACHE_FILE).read_text())
+    return sorted(key.rsplit(" | model ", 1)[0] for key in cached)
+
+
 def test_auto_follows_the_measurement_and_caches_it_per_cpu_and_torch(cpu, tmp_path):
     cfg = tiny_config()
     device = torch.device("cpu")
     probes = cpu("Sapphire Rapids", AMX, machine.Timings(fp32_ms=14.0, bf16_ms=7.0))
     assert machine.resolve_precision(cfg, device) == "bf16-mixed"
     assert probes == [(64, 150, cfg.train.n_importance)]  # the config's own shapes
-    cached = json.loads((tmp_path / "cache" / machine.CACHE_FILE).read_text())
-    entry = cached[f"Sapphire Rapids | torch {torch.__version__}"]
+    (entry,) = json.loads((tmp_path / "cache" / machine.CACHE_FILE).read_text()).values()
     assert entry["precision"] == "bf16-mixed"
     assert entry["native_bf16_flags"] == ["amx_bf16", "avx512_bf16"]
+    assert entry["shapes"]["model"]["encoder_hidden"] == 64 and entry["shapes"]["batch"] == 150
     # a new process on the same machine reads the verdict (a probe now would fail)
     probes = cpu("Sapphire Rapids", AMX)
     assert machine.resolve_precision(cfg, device) == "bf16-mixed" and probes == []
     # another CPU model is measured anew: flags claim bf16, the timings say it is slower
     probes = cpu("Cooper Lake", AMX, machine.Timings(fp32_ms=3.4, bf16_ms=12.5))
     assert machine.resolve_precision(cfg, device) == "32-true" and len(probes) == 1
-    assert set(json.loads((tmp_path / "cache" / machine.CACHE_FILE).read_text())) == {
-        f"Sapphire Rapids | torch {torch.__version__}", f"Cooper Lake | torch {torch.__version__}"}
+    assert _keys(tmp_path) == [f"Cooper Lake | torch {torch.__version__}",
+                               f"Sapphire Rapids | torch {torch.__version__}"]
+
+
+def test_each_model_is_measured_on_its_own(cpu, tmp_path):
+    # measured on one AMD EPYC with AVX512_BF16: the toy model 1.77× faster in bf16-mixed, the
+    # pendulum's 1.02× — a verdict of one model must not decide another's
+    device = torch.device("cpu")
+    toy = tiny_config()
+    other = toy.model_copy(update={"model": toy.model.model_copy(update={"encoder_hidden": 32})})
+    probes = cpu("AMD EPYC", "avx512f avx512_bf16", machine.Timings(fp32_ms=29.3, bf16_ms=16.6))
+    assert machine.resolve_precision(toy, device) == "bf16-mixed" and len(probes) == 1
+    probes = cpu("AMD EPYC", "avx512f avx512_bf16", machine.Timings(fp32_ms=22.5, bf16_ms=22.0))
+    assert machine.resolve_precision(other, device) == "32-true" and len(probes) == 1
+    assert probes == [(32, 150, other.train.n_importance)]
+    probes = cpu("AMD EPYC", "avx512f avx512_bf16")  # both cached now: no probe
+    assert machine.resolve_precision(toy, device) == "bf16-mixed"
+    assert machine.resolve_precision(other, device) == "32-true" and probes == []
+    assert _keys(tmp_path) == [f"AMD EPYC | torch {torch.__version__}"] * 2
 
 
 def test_a_probe_that_fails_falls_back_to_float32_uncached(cpu, monkeypatch, tmp_path, caplog):
