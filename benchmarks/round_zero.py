@@ -36,7 +36,7 @@ def seed_rows(config: str, seed: int, sets: list[str]) -> list[dict]:
     x = torch.as_tensor(exp.initial_data(), dtype=torch.float32)
     t0 = time.perf_counter()
     result = fit(cfg, x, seed)
-    decisions = round_decisions(result, cfg.stream, seed, 0, len(x))
+    decisions = round_decisions(result, cfg.stream, seed, 0, len(x), x)
     trajs = trajectories(result, exp.oracle, cfg.stream, decisions)
     seconds = time.perf_counter() - t0
     return [{"seed": seed, "pair": t.name, **t.ratios, **t.metrics, "seconds": seconds} for t in trajs]

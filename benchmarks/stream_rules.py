@@ -29,7 +29,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from geoal.config import ExperimentConfig  # noqa: E402
 from geoal.decision import BUILTIN  # noqa: E402
 from geoal.store import DATA, RunStore  # noqa: E402
-from geoal.stream import judge, pairs, recorded, round_decisions, round_fit  # noqa: E402
+from geoal.stream import judge, pairs, recorded, round_data, round_decisions, round_fit  # noqa: E402
 
 IN_RANGE = {"pendulum": {"A1A2", "A3A4"}, "panda": set()}
 """Pairs whose anchors lie in one range of the initial data."""
@@ -58,7 +58,8 @@ def _rejudged(store: RunStore, cfg: ExperimentConfig) -> pd.DataFrame:
         if saved is None:
             continue
         fit_ = round_fit(data["initial"], store, r)
-        decisions = round_decisions(fit_, cfg.stream, cfg.seed, r, len(data["initial"]))
+        decisions = round_decisions(fit_, cfg.stream, cfg.seed, r, len(data["initial"]),
+                                    round_data(data["initial"], store, r))
         for name in names:
             ratios = judge(decisions, fit_, torch.as_tensor(saved[f"{name}_points"]),
                            len(saved[f"{name}_t"]))
@@ -96,16 +97,21 @@ def decisions_of(folder: Path, rejudge: bool, sets: list[str] = ()) -> pd.DataFr
 
 
 def summary(table: pd.DataFrame) -> pd.DataFrame:
-    """Per config and rule: false alarms on in-distribution pairs, hits on round-0 gap pairs,
-    agreement with the oracle."""
+    """Per config and rule: in-distribution pairs flagged, all of them and those the oracle
+    calls smooth (false alarms by the ground truth), round-0 gap pairs flagged, oracle-bad
+    pairs not flagged (misses), agreement with the oracle."""
     out = []
     for (name,), t in table.groupby(["config"]):
         inside, gap = t[t["in_distribution"]], t[t["gap"]]
         for rule in (n for n in BUILTIN if n in t):
             flag = t[rule] > 1
+            smooth = inside[~inside["oracle_bad"]]  # in distribution, and the oracle agrees
+            bad = t[t["oracle_bad"]]
             out.append({"config": name, "rule": rule,
                         "in-distribution flagged": f"{int(flag[inside.index].sum())}/{len(inside)}",
+                        "of them smooth by the oracle": f"{int(flag[smooth.index].sum())}/{len(smooth)}",
                         "round-0 gaps flagged": f"{int(flag[gap.index].sum())}/{len(gap)}",
+                        "oracle-bad missed": f"{int((~flag[bad.index]).sum())}/{len(bad)}",
                         "agrees with the oracle": f"{int((flag == t['oracle_bad']).sum())}/{len(t)}"})
     return pd.DataFrame(out)
 

@@ -341,6 +341,14 @@ class ReferenceConfig(Strict):
     after round 0 has trained."""
     spacing: PositiveFloat = 1.0
     """Points along a reference curve, as a fraction of the median k-NN edge apart."""
+    max_observation_edge: Annotated[float, Field(ge=1)] | None = None
+    """Also drop edges whose two training observations (the data, not their decodings) lie
+    farther apart than this multiple of the median k-NN edge's observation distance; None keeps
+    every edge ``max_edge`` keeps. A reference path then follows the data in observation space
+    as well as in the latent: where a retrained model folds the latent (neighbouring latents of
+    images far apart), a path across the fold is not taken for in-distribution motion, and the
+    fold does not raise the threshold that should flag a curve crossing it. A deviation from
+    latent-only references, measured in docs/reports/decisions.md."""
 
     @model_validator(mode="after")
     def _enough_curves(self) -> ReferenceConfig:

@@ -105,16 +105,23 @@ def conformal_threshold(maxima: torch.Tensor, false_alarm: float) -> float:
     return float(torch.sort(maxima.double()).values[k - 1])
 
 
-def reference_curves(latents: torch.Tensor, cfg: ReferenceConfig,
-                     generator: torch.Generator) -> list[torch.Tensor]:
+def reference_curves(latents: torch.Tensor, cfg: ReferenceConfig, generator: torch.Generator,
+                     observations: torch.Tensor | None = None) -> list[torch.Tensor]:
     """``cfg.curves`` in-distribution curves through the training latents (N, d): shortest
     paths of the k-NN graph between random pairs of nodes it connects, each resampled every
     ``cfg.spacing`` median k-NN edges. Edges longer than ``cfg.max_edge`` median edges are
-    dropped, so that a path does not cross a gap in the data. Each curve is (P_i, d).
+    dropped, so that a path does not cross a gap in the data; with
+    ``cfg.max_observation_edge``, so are edges between observations (N, D) — the training data
+    the latents encode, in the same order — farther apart than that many median edges in
+    observation space. Each curve is (P_i, d).
 
     Raises:
-        ValueError: no two latents are connected.
+        ValueError: no two latents are connected, or ``cfg.max_observation_edge`` without
+            ``observations``.
     """
+    if cfg.max_observation_edge is not None and observations is None:
+        raise ValueError("reference_curves: stream.reference.max_observation_edge needs the "
+                         "training observations")
     pick = torch.randperm(len(latents), generator=generator)[: cfg.nodes]
     z = latents[pick].double()  # (n, d)
     k = min(cfg.knn, len(z) - 1)
@@ -124,6 +131,10 @@ def reference_curves(latents: torch.Tensor, cfg: ReferenceConfig,
         raise ValueError("reference_curves: every sampled training latent is the same point")
     median = float(positive.median())
     keep = (dist <= cfg.max_edge * median).flatten()
+    if cfg.max_observation_edge is not None:
+        x = observations[pick].double()  # (n, D)
+        step = (x.unsqueeze(1) - x[nbr]).norm(dim=-1)  # (n, k) each edge in observation space
+        keep &= (step <= cfg.max_observation_edge * float(step[step > 0].median())).flatten()
     src = torch.arange(len(z)).repeat_interleave(k)[keep].numpy()
     dst, w = nbr.flatten()[keep].numpy(), dist.flatten()[keep].numpy()
     graph = coo_matrix((w, (src, dst)), shape=(len(z), len(z))).tocsr()
@@ -321,11 +332,13 @@ class Decisions:
 
 
 def calibrate(spec: str | Mapping[str, object], f: Map, latents: torch.Tensor, tau: float,
-              cfg: ReferenceConfig, seed: int) -> Decisions:
+              cfg: ReferenceConfig, seed: int, observations: torch.Tensor | None = None
+              ) -> Decisions:
     """The deciding rule ``spec`` and every built-in rule that applies to f (those that read an
     encoder need one: `Rule.needs_encoder`), calibrated under one model: f its embedding,
     ``latents`` (N, d) its training latents, τ its `geoal.fit.Fit` threshold; the reference
-    curves drawn from ``seed``.
+    curves drawn from ``seed`` (through ``observations`` (N, D), the data the latents encode,
+    where ``cfg.max_observation_edge`` asks for them: `reference_curves`).
 
     Raises:
         ValueError: the deciding rule needs an encoder that f does not have (`RoundTrip`).
@@ -336,7 +349,7 @@ def calibrate(spec: str | Mapping[str, object], f: Map, latents: torch.Tensor, t
     rules[deciding.name] = deciding
     reference: list[Along] = []
     if any(r.curve_calibrated for r in rules.values()):
-        curves = reference_curves(latents, cfg, torch.Generator().manual_seed(seed))
+        curves = reference_curves(latents, cfg, torch.Generator().manual_seed(seed), observations)
         a = along(f, torch.cat(curves))
         ends = np.cumsum([0] + [len(c) for c in curves])
         reference = [Along(a.points[i:j], a.y[i:j], a.J[i:j],

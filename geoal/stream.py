@@ -192,13 +192,15 @@ def frame_points(g: Geodesic, f, cfg: StreamConfig) -> tuple[torch.Tensor, np.nd
     return points, t.numpy()
 
 
-def round_decisions(fit_: Fit, cfg: StreamConfig, seed: int, r: int, n_initial: int) -> Decisions:
+def round_decisions(fit_: Fit, cfg: StreamConfig, seed: int, r: int, n_initial: int,
+                    x: torch.Tensor | None = None) -> Decisions:
     """Round r's decision rules, calibrated under ``fit_``'s model (reference curves drawn from
     the run's ``seed`` and the round, through the first ``n_initial`` training latents — the
-    initial data — or all of them, as ``cfg.reference.data`` says)."""
-    z = fit_.latents[:n_initial] if cfg.reference.data == "initial" else fit_.latents
-    return calibrate(cfg.decision, fit_.model.embedding, z, fit_.tau, cfg.reference,
-                     derive_seed(seed, "reference", r))
+    initial data — or all of them, as ``cfg.reference.data`` says). ``x`` (N, D): the training
+    data in the order of ``fit_.latents``, which ``cfg.reference.max_observation_edge`` needs."""
+    n = n_initial if cfg.reference.data == "initial" else len(fit_.latents)
+    return calibrate(cfg.decision, fit_.model.embedding, fit_.latents[:n], fit_.tau, cfg.reference,
+                     derive_seed(seed, "reference", r), None if x is None else x[:n])
 
 
 def judge(decisions: Decisions, fit_: Fit, points: torch.Tensor, n: int) -> dict[str, float]:
@@ -323,8 +325,14 @@ def round_fit(x0: np.ndarray, store: RunStore, r: int) -> Fit:
     if not store.has_fit(r):
         raise CheckpointError(f"{store.folder}: round {r} has no trained model (round-{r}/model.pt "
                               "and metrics.json)")
+    return store.load_fit(r, round_data(x0, store, r))
+
+
+def round_data(x0: np.ndarray, store: RunStore, r: int) -> torch.Tensor:
+    """(N, D) the data round r of a stream run trained on: ``x0`` and the demonstrations
+    recorded before r, in the order of its latents."""
     shown = [d.demo.observations for d in recorded(store.arrays(DEMOS)) if d.round < r]
-    return store.load_fit(r, torch.as_tensor(np.concatenate([x0, *shown]), dtype=torch.float32))
+    return torch.as_tensor(np.concatenate([x0, *shown]), dtype=torch.float32)
 
 
 @dataclass(frozen=True)
@@ -397,7 +405,8 @@ def decide_in_run(store: RunStore, cfg: StreamConfig, seed: int, r: int | None =
     t1 = time.perf_counter()
     g = decide(fit_, z0, z1, cfg, graph)
     seconds = time.perf_counter() - t1
-    decisions = round_decisions(fit_, cfg, seed, r, len(data["initial"]))
+    decisions = round_decisions(fit_, cfg, seed, r, len(data["initial"]),
+                                round_data(data["initial"], store, r))
     return RunDecision(name, r, g, fit_.tau, decisions.rule,
                        judge(decisions, fit_, g.points, len(g.t)), t1 - t0, seconds)
 
@@ -435,7 +444,7 @@ def stream_round(cfg: ExperimentConfig, x0: np.ndarray, oracle: Oracle, store: R
     fitted, _ = store.fit_or_load(r, x, lambda: fit(
         cfg, x, seed, n_initial=len(x0),
         init=load_model(store.round_dir(r - 1) / "model.pt")[0] if scfg.warm_start and r else None))
-    decisions = round_decisions(fitted, scfg, seed, r, len(x0))
+    decisions = round_decisions(fitted, scfg, seed, r, len(x0), x)
     trajs = trajectories(fitted, oracle, scfg, decisions, [d.demo for d in shown])
     exceeding = [k for k, t in enumerate(trajs) if t.exceeds]
     requested = exceeding if r < scfg.rounds else []

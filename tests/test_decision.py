@@ -182,6 +182,29 @@ def test_reference_curves_stay_inside_the_data_and_repeat_under_a_seed():
         assert torch.isfinite(c).all() and len(c) >= 2
 
 
+def test_reference_curves_do_not_cross_a_fold_of_the_latent():
+    """A folded latent: two strips of latents 0.001 apart (neighbours in the latent), encoding
+    observations 10 apart (two ends of the data). Through the latent alone, paths step between
+    the strips; with ``max_observation_edge`` no edge joins observations that far apart, so every
+    curve stays in one strip. Without the observations the option is refused."""
+    g = torch.Generator().manual_seed(0)
+    t = torch.rand(800, generator=g)
+    strip = (torch.arange(800) % 2).double()  # 0: one strip, 1: the other
+    z = torch.stack([t, 0.001 * strip], 1)  # (800, 2)
+    x = torch.stack([t, 10 * strip, torch.zeros(800)], 1)  # (800, 3): the strips far apart
+
+    def crossing(curves):
+        return sum(bool(c[:, 1].max() - c[:, 1].min() > 1e-7) for c in curves)
+
+    plain = reference_curves(z, ReferenceConfig(curves=60), torch.Generator().manual_seed(1))
+    assert crossing(plain) > 10  # the fold is taken for motion through the data
+    cfg = ReferenceConfig(curves=60, max_observation_edge=3.0)
+    folded = reference_curves(z, cfg, torch.Generator().manual_seed(1), x)
+    assert len(folded) == 60 and crossing(folded) == 0
+    with pytest.raises(ValueError, match="needs the training observations"):
+        reference_curves(z, cfg, torch.Generator().manual_seed(1))
+
+
 @pytest.mark.parametrize("false_alarm", [0.05, 0.2])
 def test_the_conformal_threshold_flags_its_share_of_exchangeable_curves(false_alarm):
     """Reference and test curves drawn alike: straight unit segments in uniform random

@@ -248,7 +248,7 @@ def pendulum_quick_round_zero():
     exp = experiment(cfg)
     x = torch.as_tensor(exp.initial_data(), dtype=torch.float32)
     result = fit(cfg, x, cfg.seed)
-    decisions = round_decisions(result, cfg.stream, cfg.seed, 0, len(x))
+    decisions = round_decisions(result, cfg.stream, cfg.seed, 0, len(x), x)
     trajs = {t.name: t for t in trajectories(result, exp.oracle, cfg.stream, decisions)}
     return trajs, fold_share(result.latents.numpy(), exp.images.angles), resolve_precision(cfg)
 
