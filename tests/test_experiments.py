@@ -164,6 +164,29 @@ def test_a_warm_started_round_starts_from_the_last_rounds_model(tmp_path):
     assert same(one, round_fit(x0, store, 1).model.state_dict())
 
 
+def test_references_through_the_observations_give_the_loop_and_decide_the_same_ratios(tmp_path):
+    """``stream.reference.max_observation_edge``: the loop calibrates on its training data's
+    observations (all of them: ``data: all``), and `decide_in_run` on the saved run reads the
+    same data back (round 1's includes the demonstration), so both give every rule the same
+    ratio in every round."""
+    from geoal.store import DATA, RunStore
+    from geoal.stream import decide_in_run, run_stream
+
+    cfg = arc_config(rounds=1)
+    ref = cfg.stream.reference.model_copy(update={"max_observation_edge": 3.0, "data": "all"})
+    cfg = cfg.model_copy(update={"stream": cfg.stream.model_copy(
+        update={"decision": "stretch", "reference": ref})})
+    exp = experiment(cfg)
+    store = RunStore(tmp_path)
+    store.save_arrays(DATA, exp.run_arrays())  # as the flow does
+    rounds = run_stream(cfg, exp.initial_data(), exp.make_oracle(), store)
+    assert [r.round for r in rounds] == [0, 1]
+    for r in rounds:
+        (t,) = r.trajectories
+        again = decide_in_run(store, cfg.stream, cfg.seed, r.round, "A1A2")
+        assert again.ratios == pytest.approx(t.ratios, rel=1e-6), r.round
+
+
 def test_a_plugin_is_named_by_module_in_yaml(tmp_path):
     """``kind: module:ClassName`` imports a user's module; the config then holds the plugin's
     own section, validated by its own rules."""
