@@ -28,6 +28,12 @@
 #       model (its warm-up, then a new RBF head) instead of from scratch: the after-pattern on 1 of
 #       5 seeds at 2 torch threads and 3 of 5 at one, against 0 of 5 and 0 of 5 from scratch, and
 #       never worse paired by seed; from scratch a retraining undid earlier rounds (6° → 62°)
+#   stream.reference.max_observation_edge 3 — reference paths follow the data in observation
+#       space too: a warm-started retraining that folded the latent (seed 0 round 2, bf16-mixed:
+#       101°, 151°, 69° jumps) had raised the stretch threshold 5× and the loop stopped with them
+#       unflagged; with it, misses of > 10° jumps 6 of 27 → 3 of 29 (those left at 10–12°),
+#       smooth in-distribution pairs flagged 8 of 45 → 10 of 47, before/after 3/5 and 1/5 either
+#       way on seeds 0–4 (docs/reports/decisions.md)
 #   stream.frame_spacing riemannian (the default) — frames at equal length under G, the geodesic
 #       at constant speed
 name: pendulum-quick
@@ -65,6 +71,8 @@ calibration:
 stream:
   decision: stretch
   warm_start: true
+  reference:
+    max_observation_edge: 3.0
   rounds: 3
   demo_frames: 600
   demos_per_request: 5
