@@ -57,9 +57,9 @@ def _rejudged(store: RunStore, cfg: ExperimentConfig) -> pd.DataFrame:
         saved = store.arrays(f"round-{r}/trajectories")
         if saved is None:
             continue
-        fit_ = round_fit(data["initial"], store, r)
-        decisions = round_decisions(fit_, cfg.stream, cfg.seed, r, len(data["initial"]),
-                                    round_data(data["initial"], store, r))
+        x = round_data(data["initial"], store, r)
+        fit_ = round_fit(data["initial"], store, r, x)
+        decisions = round_decisions(fit_, cfg.stream, cfg.seed, r, len(data["initial"]), x)
         for name in names:
             ratios = judge(decisions, fit_, torch.as_tensor(saved[f"{name}_points"]),
                            len(saved[f"{name}_t"]))

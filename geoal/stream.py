@@ -315,9 +315,10 @@ def recorded(stored: dict[str, np.ndarray] | None) -> tuple[Recorded, ...]:
     return tuple(_recorded(stored, *key) for key in keys)
 
 
-def round_fit(x0: np.ndarray, store: RunStore, r: int) -> Fit:
+def round_fit(x0: np.ndarray, store: RunStore, r: int, x: torch.Tensor | None = None) -> Fit:
     """Round r's fit of a stream run, read back (nothing written): its model and τ, its latents
-    from the data it trained on — ``x0`` (N, D) and the demonstrations recorded before r.
+    from the data it trained on — ``x0`` (N, D) and the demonstrations recorded before r, or
+    ``x``, that data as `round_data` read it already.
 
     Raises:
         CheckpointError: round r has no complete fit, or a file is unreadable.
@@ -325,7 +326,7 @@ def round_fit(x0: np.ndarray, store: RunStore, r: int) -> Fit:
     if not store.has_fit(r):
         raise CheckpointError(f"{store.folder}: round {r} has no trained model (round-{r}/model.pt "
                               "and metrics.json)")
-    return store.load_fit(r, round_data(x0, store, r))
+    return store.load_fit(r, round_data(x0, store, r) if x is None else x)
 
 
 def round_data(x0: np.ndarray, store: RunStore, r: int) -> torch.Tensor:
@@ -383,7 +384,8 @@ def decide_in_run(store: RunStore, cfg: StreamConfig, seed: int, r: int | None =
     if r is None or r not in rounds:
         raise ConfigError(f"decide: the run in {store.folder} has no trained round {r} (it has: "
                           f"{', '.join(map(str, rounds)) or 'none'}); pass --round")
-    fit_ = round_fit(data["initial"], store, r)
+    x = round_data(data["initial"], store, r)  # (N, D) read once: the fit and its references
+    fit_ = round_fit(data["initial"], store, r, x)
     encode = fit_.model.encoder_means
     anchors = encode(torch.as_tensor(data["anchors"], dtype=torch.float32))  # (A, d)
     if pair is not None:
@@ -405,8 +407,7 @@ def decide_in_run(store: RunStore, cfg: StreamConfig, seed: int, r: int | None =
     t1 = time.perf_counter()
     g = decide(fit_, z0, z1, cfg, graph)
     seconds = time.perf_counter() - t1
-    decisions = round_decisions(fit_, cfg, seed, r, len(data["initial"]),
-                                round_data(data["initial"], store, r))
+    decisions = round_decisions(fit_, cfg, seed, r, len(data["initial"]), x)
     return RunDecision(name, r, g, fit_.tau, decisions.rule,
                        judge(decisions, fit_, g.points, len(g.t)), t1 - t0, seconds)
 
