@@ -131,9 +131,11 @@ def reference_curves(latents: torch.Tensor, cfg: ReferenceConfig, generator: tor
         raise ValueError("reference_curves: every sampled training latent is the same point")
     median = float(positive.median())
     keep = (dist <= cfg.max_edge * median).flatten()
-    if cfg.max_observation_edge is not None:
+    if cfg.max_observation_edge is not None:  # geoal's: paths follow the data in both spaces
         x = observations[pick].double()  # (n, D)
         step = (x.unsqueeze(1) - x[nbr]).norm(dim=-1)  # (n, k) each edge in observation space
+        if not (step > 0).any():
+            raise ValueError("reference_curves: every sampled training observation is the same")
         keep &= (step <= cfg.max_observation_edge * float(step[step > 0].median())).flatten()
     src = torch.arange(len(z)).repeat_interleave(k)[keep].numpy()
     dst, w = nbr.flatten()[keep].numpy(), dist.flatten()[keep].numpy()
