@@ -232,6 +232,12 @@ class CalibrationConfig(Strict):
     """Relative tolerance on |max‖J_σ‖ − max‖J_μ‖| / max‖J_μ‖."""
     max_bisections: PositiveInt = 100
     """Bisection steps (in log α) after the scan."""
+    alpha_scale: PositiveFloat = 1.0
+    """The calibrated α is multiplied by this (1: the paper's eq. upal). Above 1 the RBF kernels
+    λ_k = α s_k⁻² narrow, so that σ rises between arcs of data that lie closer together than the
+    paper's α lets a kernel's reach fall off — where a geodesic would otherwise cut across
+    between them (a deviation, measured in docs/reports/decisions.md). The run's ``alpha`` is
+    the scaled value."""
     threshold: Literal["mean_std", "quantile"] = "mean_std"
     """How τ is read off the MF over the training latents. ``mean_std``: mean + std (the paper's
     Section methods-threshold). ``quantile``: their ``threshold_quantile`` quantile

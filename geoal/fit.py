@@ -27,7 +27,8 @@ class Fit:
     tau: float
     """The MF threshold τ (`tau_of`)."""
     alpha: float
-    """The calibrated RBF variance scale α (eq. upal; `geoal.model.calibrate_alpha`)."""
+    """The RBF variance scale α of the model: the calibrated one (eq. upal;
+    `geoal.model.calibrate_alpha`) times ``calibration.alpha_scale``."""
     metrics: dict[str, float]
     """The round's other scalars: train_neg_bound, train_recon_mse, alpha_residual, n_train,
     train_steps (both phases' steps, `scaled_steps`), train_seconds, attempts, training_failed,
@@ -56,7 +57,9 @@ def fit(cfg: ExperimentConfig, x: torch.Tensor, seed: int, init: IWAE | None = N
     result = train_iwae(run, x, seed=seed, init=init)
     z = result.model.encoder_means(x)  # (N, d)
     calib = calibrate_alpha(result.model, z, cfg.calibration)
-    model = with_alpha(result.model, calib.alpha)
+    # calibration.alpha_scale ≠ 1 is a deviation from eq. upal (CalibrationConfig.alpha_scale)
+    model = with_alpha(result.model, calib.alpha * cfg.calibration.alpha_scale)
+    alpha = float(model.rbf.alpha)  # as the float32 parameter holds it
     tau, tau_mean_std = tau_of(model, z, cfg, n_initial)
     history = result.history
     metrics = {
@@ -71,7 +74,7 @@ def fit(cfg: ExperimentConfig, x: torch.Tensor, seed: int, init: IWAE | None = N
         "training_failed": float(result.failed),
         "restart_kept": float(result.restart),
     }
-    return Fit(model, z, tau, calib.alpha, metrics)
+    return Fit(model, z, tau, alpha, metrics)
 
 
 def scaled_steps(cfg: ExperimentConfig, n: int, n_initial: int | None) -> ExperimentConfig:

@@ -10,6 +10,7 @@ from torch.autograd.functional import jacobian as autograd_jacobian
 
 from geoal.config import CalibrationConfig
 from geoal.model import CalibrationError, calibrate_alpha, with_alpha
+from tests.conftest import tiny_config
 
 
 def _max_frobenius(f, z: torch.Tensor) -> float:
@@ -43,3 +44,22 @@ def test_no_crossing_is_a_clear_error(trained_toy):
     with pytest.raises(CalibrationError, match="Widen calibration.alpha_min/alpha_max"):
         calibrate_alpha(model, model.encoder_means(x), narrow)
     assert float(model.rbf.alpha) == alpha_before  # left as it was
+
+
+def test_alpha_scale_multiplies_the_calibrated_alpha_and_tau_follows(toy_data):
+    """calibration.alpha_scale = 3: the same training and the same eq.-upal crossing, the model's
+    α three times it, and τ read off the MF of the model with that α."""
+    from geoal.fit import fit, tau_of
+
+    x = torch.as_tensor(toy_data.train[:600])
+    base = tiny_config(warmup_steps=30, rbf_steps=20, max_retries=0)
+    scaled = base.model_copy(update={"calibration": base.calibration.model_copy(
+        update={"alpha_scale": 3.0})})
+    one, three = fit(base, x, seed=0), fit(scaled, x, seed=0)
+    assert three.alpha == pytest.approx(3.0 * one.alpha, rel=1e-6)
+    assert float(three.model.rbf.alpha) == three.alpha
+    assert three.metrics["alpha_residual"] == one.metrics["alpha_residual"]  # one crossing
+    weights = {k: v for k, v in three.model.state_dict().items() if k != "rbf.alpha"}
+    assert all(torch.equal(v, one.model.state_dict()[k]) for k, v in weights.items())
+    assert three.tau == tau_of(three.model, three.latents, scaled)[0]
+    assert three.tau != pytest.approx(one.tau, rel=1e-3)
