@@ -236,8 +236,9 @@ class CalibrationConfig(Strict):
     """The calibrated α is multiplied by this (1: the paper's eq. upal). Above 1 the RBF kernels
     λ_k = α s_k⁻² narrow, so that σ rises between arcs of data that lie closer together than the
     paper's α lets a kernel's reach fall off — where a geodesic would otherwise cut across
-    between them (a deviation, measured in docs/reports/decisions.md). The run's ``alpha`` is
-    the scaled value."""
+    between them. A deviation, measured in docs/reports/decisions.md: × 3 keeps round 0's
+    in-range geodesics on the data, and makes every rule lenient after a retraining (σ then
+    varies along the data too). The run's ``alpha`` is the scaled value."""
     threshold: Literal["mean_std", "quantile"] = "mean_std"
     """How τ is read off the MF over the training latents. ``mean_std``: mean + std (the paper's
     Section methods-threshold). ``quantile``: their ``threshold_quantile`` quantile
