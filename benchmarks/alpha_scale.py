@@ -21,55 +21,35 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).parent))
-from pendulum_seeds import GAPS, PAIRS, SMOOTH_DEG  # noqa: E402
+import pendulum_seeds  # noqa: E402
 from stream_rules import _config  # noqa: E402
 
-from geoal.experiments.pendulum import PendulumOracle  # noqa: E402
+from geoal.experiments import experiment  # noqa: E402
 from geoal.fit import tau_of  # noqa: E402
 from geoal.model import with_alpha  # noqa: E402
 from geoal.store import DATA, RunStore  # noqa: E402
-from geoal.stream import (  # noqa: E402
-    decide,
-    frame_points,
-    judge,
-    pairs,
-    round_data,
-    round_decisions,
-    round_fit,
-    round_graph,
-)
+from geoal.stream import Trajectory, round_data, round_decisions, round_fit, trajectories  # noqa: E402
 
 
-def round_zero(folder: Path, scale: float) -> dict[str, tuple[float, dict[str, float]]]:
-    """Pair name → (largest decoded step in degrees, every rule's ratio) at α × ``scale``."""
+def round_zero(folder: Path, scale: float) -> list[Trajectory]:
+    """Round 0's anchor trajectories (`geoal.stream.trajectories`) at α × ``scale``."""
     store = RunStore(folder)
     cfg = _config(store)
-    data = store.arrays(DATA)
-    x0 = data["initial"]
+    x0 = store.arrays(DATA)["initial"]
     x = round_data(x0, store, 0)
     fit_ = round_fit(x0, store, 0, x)
     with_alpha(fit_.model, float(fit_.model.rbf.alpha) * scale)
     fit_ = dataclasses.replace(fit_, alpha=float(fit_.model.rbf.alpha),
                                tau=tau_of(fit_.model, fit_.latents, cfg, len(x0))[0])
     decisions = round_decisions(fit_, cfg.stream, cfg.seed, 0, len(x0), x)
-    anchors = fit_.model.encoder_means(torch.as_tensor(data["anchors"]))  # (A, d)
-    graph = round_graph(fit_, anchors, cfg.stream)
-    oracle = PendulumOracle(tuple(cfg.data.anchors), cfg.data.pixel_noise)
-    out = {}
-    for pair in pairs(len(anchors), cfg.stream.cyclic):
-        g = decide(fit_, anchors[pair.i], anchors[pair.j], cfg.stream, graph)
-        points, _ = frame_points(g, fit_.model.embedding, cfg.stream)
-        with torch.no_grad():
-            frames = fit_.model.decoder_mean(points).numpy()  # (F, D)
-        out[pair.name] = (oracle.measure(frames)["max_angle_jump"],
-                          judge(decisions, fit_, g.points, len(g.t)))
-    return out
+    return trajectories(fit_, experiment(cfg).oracle, cfg.stream, decisions)
 
 
-def before_ok(pairs_: dict[str, tuple[float, dict[str, float]]], rule: str) -> bool:
-    """Only the gap pairs above 1 under ``rule``; the in-range pairs smooth (≤ 10°)."""
-    return all((r[rule] > 1) == (p in GAPS) for p, (_, r) in pairs_.items()) and all(
-        jump <= SMOOTH_DEG for p, (jump, _) in pairs_.items() if p not in GAPS)
+def before_ok(trajs: list[Trajectory], rule: str) -> bool:
+    """`pendulum_seeds.before_ok` under ``rule``'s ratios."""
+    return pendulum_seeds.before_ok({
+        **{f"ratio_{t.name}": t.ratios[rule] for t in trajs},
+        **{f"max_angle_jump_{t.name}": t.metrics["max_angle_jump"] for t in trajs}})
 
 
 def main(argv: list[str]) -> None:
@@ -83,8 +63,9 @@ def main(argv: list[str]) -> None:
     for folder in args.folders:
         for scale in args.scales:
             got = round_zero(folder, scale)
-            cells = " | ".join(f"{p} {got[p][0]:.0f}° mf {got[p][1]['mf']:.2f} "
-                               f"stretch {got[p][1]['stretch']:.2f}" for p in PAIRS if p in got)
+            cells = " | ".join(f"{t.name} {t.metrics['max_angle_jump']:.0f}° mf "
+                               f"{t.ratios['mf']:.2f} stretch {t.ratios['stretch']:.2f}"
+                               for t in got)
             print(f"{folder.name[:8]} α × {scale:g}: {cells}", flush=True)
             for rule in ("mf", "stretch"):
                 ok.setdefault((scale, rule), []).append(before_ok(got, rule))

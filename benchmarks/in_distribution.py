@@ -14,7 +14,7 @@ last trained round:
   after the next range's start, so that the movement between them crosses the gap in the data.
 
 The oracle's verdict on a pair is the decoded movement's largest angle jump per frame
-(`PendulumOracle.measure`, ``stream.frames`` frames): more than 10° is bad. A rule's *false
+(the experiment's oracle, ``stream.frames`` frames): more than 10° is bad. A rule's *false
 alarm* is a flagged in-distribution pair the oracle calls smooth; its *miss* a bad pair not
 flagged. The curve-level rules promise at most ``stream.reference.false_alarm`` (α) false alarms
 per decision; the report's targets are ≤ 2α, and ≥ 95 % of the round-0 gap pairs flagged
@@ -37,17 +37,16 @@ from stream_rules import SMOOTH_DEG, _config  # noqa: E402
 
 from geoal.data.pendulum import angle_difference, recover_angle  # noqa: E402
 from geoal.decision import BUILTIN  # noqa: E402
-from geoal.experiments.pendulum import PendulumOracle  # noqa: E402
+from geoal.experiments import experiment  # noqa: E402
 from geoal.report import markdown  # noqa: E402
 from geoal.store import DATA, RunStore  # noqa: E402
 from geoal.stream import (  # noqa: E402
-    decide,
-    frame_points,
-    judge,
+    Pair,
     round_data,
     round_decisions,
     round_fit,
     round_graph,
+    trajectory,
 )
 
 
@@ -82,7 +81,7 @@ def run_rows(folder: Path, n_in: int, n_gap: int) -> list[dict]:
         raise SystemExit(f"in_distribution: {folder} is a {cfg.data.kind} run; pendulum runs only")
     x0 = store.arrays(DATA)["initial"]
     angles = recover_angle(x0)
-    oracle = PendulumOracle(tuple(cfg.data.anchors), cfg.data.pixel_noise)
+    oracle = experiment(cfg).oracle
     rounds = store.fitted_rounds()
     rows = []
     for r in sorted({rounds[0], rounds[-1]}):
@@ -95,15 +94,11 @@ def run_rows(folder: Path, n_in: int, n_gap: int) -> list[dict]:
         z = fit_.latents[: len(x0)]  # (N0, d) the initial images' latents
         graph = round_graph(fit_, torch.stack([z[k] for i, j, _ in chosen for k in (i, j)]),
                             cfg.stream)
-        for i, j, kind in chosen:
-            g = decide(fit_, z[i], z[j], cfg.stream, graph)
-            points, _ = frame_points(g, fit_.model.embedding, cfg.stream)
-            with torch.no_grad():
-                frames = fit_.model.decoder_mean(points).numpy()  # (F, D)
+        for i, j, kind in chosen:  # Pair(i, j): the two images' indices, a label only
+            t = trajectory(fit_, oracle, cfg.stream, decisions, Pair(i, j), z[i], z[j], graph)
             rows.append({"run": folder.name, "seed": cfg.seed, "round": r, "kind": kind,
                          "separation": float(abs(angle_difference(angles[j], angles[i]))),
-                         "jump": oracle.measure(frames)["max_angle_jump"],
-                         **judge(decisions, fit_, g.points, len(g.t))})
+                         "jump": t.metrics["max_angle_jump"], **t.ratios})
         print(f"{folder.name[:8]} seed {cfg.seed} round {r}: {len(chosen)} decisions, "
               f"{time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
     return rows

@@ -213,21 +213,29 @@ def trajectories(fit_: Fit, oracle: Oracle, cfg: StreamConfig, decisions: Decisi
                  shown: Sequence[Demonstration] = ()) -> list[Trajectory]:
     """Geodesics between the anchors' latents under ``fit_``'s model, every rule's statistic
     along them, their decoded frames and the oracle's figures of them."""
-    model = fit_.model
-    anchors = model.encoder_means(torch.as_tensor(oracle.anchor_observations()))  # (A, d)
+    anchors = fit_.model.encoder_means(torch.as_tensor(oracle.anchor_observations()))  # (A, d)
     graph = round_graph(fit_, anchors, cfg)  # one graph for the round's pairs
     out = []
     for pair in pairs(len(anchors), cfg.cyclic):
         stop.check()  # a geodesic takes up to seconds
-        g = decide(fit_, anchors[pair.i], anchors[pair.j], cfg, graph)
-        points, frame_t = frame_points(g, model.embedding, cfg)  # (F, d), (F,)
-        with torch.no_grad():
-            frames = model.decoder_mean(points).numpy()  # (F, D)
-        frame_mf = np.interp(frame_t, g.t.numpy(), g.mf.numpy())
-        out.append(Trajectory(pair, g, fit_.tau, frame_t, frames, frame_mf, decisions.rule,
-                              judge(decisions, fit_, g.points, len(g.t)),
-                              oracle.measure(frames, shown)))
+        out.append(trajectory(fit_, oracle, cfg, decisions, pair, anchors[pair.i],
+                              anchors[pair.j], graph, shown))
     return out
+
+
+def trajectory(fit_: Fit, oracle: Oracle, cfg: StreamConfig, decisions: Decisions, pair: Pair,
+               z0: torch.Tensor, z1: torch.Tensor, graph: LatentGraph | None,
+               shown: Sequence[Demonstration] = ()) -> Trajectory:
+    """The geodesic from z0 to z1 (d,) under ``fit_``'s model (on the round's ``graph``), every
+    rule's statistic along it, its decoded frames and the oracle's figures of them; ``pair``
+    labels it."""
+    g = decide(fit_, z0, z1, cfg, graph)
+    points, frame_t = frame_points(g, fit_.model.embedding, cfg)  # (F, d), (F,)
+    with torch.no_grad():
+        frames = fit_.model.decoder_mean(points).numpy()  # (F, D)
+    frame_mf = np.interp(frame_t, g.t.numpy(), g.mf.numpy())
+    return Trajectory(pair, g, fit_.tau, frame_t, frames, frame_mf, decisions.rule,
+                      judge(decisions, fit_, g.points, len(g.t)), oracle.measure(frames, shown))
 
 
 @dataclass
