@@ -12,32 +12,39 @@ ENCODER_MIN_VAR = 1e-6
 _ACTIVATIONS = {"softplus": F.softplus, "sigmoid": torch.sigmoid, "identity": lambda t: t}
 
 # ------------------------------------------------------------ forward mode (exact Jacobians)
-# A "dual" batch is (B, 1 + d, w): row 0 the primal h(z), rows 1..d the tangents ∂h/∂z_j. Each
-# layer maps all 1 + d rows with one matmul (the bias goes on the primal row only), so a Jacobian
-# costs one forward pass at (1 + d)× the rows — what jacfwd under vmap does in d separate passes.
+# A dual value is a pair (h, ḣ): the primal h(z) (B, w) and its tangents ḣ = ∂h/∂z (B, d, w),
+# row j the derivative along z_j. A linear layer maps the primal with its bias (one addmm) and
+# the B·d tangent rows without (one matmul), so a Jacobian costs one forward pass at (1 + d)×
+# the rows — what jacfwd under vmap does in d separate passes. Primal and tangents are kept
+# apart rather than stacked in one (B, 1 + d, w) batch: the primal stays contiguous for the
+# activations (torch's tanh is ≈ 3× slower on a strided row), and no layer concatenates
+# (`benchmarks/bench_decision.py`: the decoder's Jacobian ≈ 1.5× faster, bit-identical).
+
+Dual = tuple[torch.Tensor, torch.Tensor]
 
 
-def dual_input(z: torch.Tensor) -> torch.Tensor:
-    """z (B, d) with its identity tangents: (B, 1 + d, d)."""
-    eye = torch.eye(z.shape[1], dtype=z.dtype, device=z.device).expand(len(z), -1, -1)
-    return torch.cat([z.unsqueeze(1), eye], 1)
+def dual_input(z: torch.Tensor) -> Dual:
+    """z (B, d) with its identity tangents (B, d, d)."""
+    eye = torch.eye(z.shape[1], dtype=z.dtype, device=z.device)
+    return z, eye.expand(len(z), -1, -1)
 
 
-def dual_linear(layer: nn.Linear, h: torch.Tensor) -> torch.Tensor:
-    """W h + b on the primal row, W ḣ on the tangent rows: (B, 1 + d, n) → (B, 1 + d, m)."""
-    out = h @ layer.weight.to(h.dtype).T  # in h's dtype: float64 geometry of a float32 model
-    return torch.cat([out[:, :1] + layer.bias.to(h.dtype), out[:, 1:]], 1)
+def dual_linear(layer: nn.Linear, h: Dual) -> Dual:
+    """W h + b on the primal, W ḣ on the tangents: (B, n), (B, d, n) → (B, m), (B, d, m)."""
+    p, t = h
+    w = layer.weight.to(p.dtype)  # in h's dtype: float64 geometry of a float32 model
+    return torch.addmm(layer.bias.to(p.dtype), p, w.T), t @ w.T
 
 
-def dual_tanh(h: torch.Tensor) -> torch.Tensor:
-    """tanh(h), (1 − tanh²(h)) ḣ: (B, 1 + d, w) → (B, 1 + d, w)."""
-    y = torch.tanh(h[:, :1])
-    return torch.cat([y, (1 - y * y) * h[:, 1:]], 1)
+def dual_tanh(h: Dual) -> Dual:
+    """tanh(h), (1 − tanh²(h)) ḣ."""
+    y = torch.tanh(h[0])
+    return y, (1 - y * y).unsqueeze(1) * h[1]
 
 
-def _dual_activation(name: str, h: torch.Tensor) -> torch.Tensor:
-    """The output activation and its derivative on a dual batch."""
-    a = h[:, :1]
+def _dual_activation(name: str, h: Dual) -> Dual:
+    """The output activation and its derivative on a dual value."""
+    a, t = h
     if name == "softplus":
         y, dy = F.softplus(a), torch.sigmoid(a)
     elif name == "sigmoid":
@@ -45,11 +52,11 @@ def _dual_activation(name: str, h: torch.Tensor) -> torch.Tensor:
         dy = y * (1 - y)
     else:
         return h
-    return torch.cat([y, dy * h[:, 1:]], 1)
+    return y, dy.unsqueeze(1) * t
 
 
-def _dual(module: nn.Module, h: torch.Tensor) -> torch.Tensor:
-    """A body layer on a dual batch (Linear, Tanh, `ResidualBlock`, or a Sequential of them)."""
+def _dual(module: nn.Module, h: Dual) -> Dual:
+    """A body layer on a dual value (Linear, Tanh, `ResidualBlock`, or a Sequential of them)."""
     if isinstance(module, nn.Sequential):
         for layer in module:
             h = _dual(layer, h)
@@ -59,7 +66,8 @@ def _dual(module: nn.Module, h: torch.Tensor) -> torch.Tensor:
     if isinstance(module, nn.Tanh):
         return dual_tanh(h)
     if isinstance(module, ResidualBlock):
-        return h + dual_linear(module.outer, dual_tanh(dual_linear(module.inner, h)))
+        b, bt = dual_linear(module.outer, dual_tanh(dual_linear(module.inner, h)))
+        return h[0] + b, h[1] + bt
     raise TypeError(f"no forward-mode rule for {type(module).__name__}")
 
 
@@ -150,8 +158,9 @@ class DecoderMean(nn.Module):
 
     def with_jacobian(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """μ(z) (B, D) and J_μ(z) = ∂μ/∂z (B, D, d), exactly, by forward mode in one pass."""
-        h = _dual_activation(self.activation_name, dual_linear(self.out, _dual(self.body, dual_input(z))))
-        return h[:, 0], h[:, 1:].transpose(1, 2)
+        y, t = _dual_activation(self.activation_name,
+                                dual_linear(self.out, _dual(self.body, dual_input(z))))
+        return y, t.transpose(1, 2)  # (B, D), (B, D, d)
 
     def forward(self, z: torch.Tensor) -> torch.Tensor:
         """(B, d) → (B, D)."""
