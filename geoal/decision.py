@@ -15,6 +15,8 @@ Rules are looked up by name in `RULES` (a user's as ``module:ClassName``, `get_r
 * ``stretch`` — geoal's: the largest speed under G per unit of latent speed along the curve,
   ‖J(c) ċ‖ / ‖ċ‖ (the integrand of the curve length, paper eq. length_final), which sees a
   one-directional stretch.
+* ``mean_stretch`` — geoal's: the same for the decoded mean alone, ‖J_μ(c) ċ‖ / ‖ċ‖ (the
+  decoded step per unit of latent length), blind to σ's variation between the RBF centres.
 * ``lambda_max`` — geoal's: sqrt of G's largest eigenvalue, the stretch in the worst direction
   at each point, whether or not the curve goes that way.
 * ``roundtrip`` — geoal's: how far a decoded point moves when it is encoded and decoded again,
@@ -232,7 +234,7 @@ class Rule(Parametrised, ABC):
 RULES: dict[str, type[Rule]] = {}
 """The rule registry: name → `Rule` subclass."""
 
-BUILTIN = ("mf", "stretch", "lambda_max", "uncertainty", "roundtrip")
+BUILTIN = ("mf", "stretch", "mean_stretch", "lambda_max", "uncertainty", "roundtrip")
 """The rules whose statistics every round records, whichever rule decides."""
 
 
@@ -260,6 +262,20 @@ class Stretch(Rule):
 
     def profile(self, a):
         return (a.J.double() @ a.tangents().unsqueeze(-1)).squeeze(-1).norm(dim=-1)
+
+
+@register("mean_stretch")
+class MeanStretch(Rule):
+    """‖J_μ(c) ċ‖ / ‖ċ‖ along the curve: the decoded mean's speed per unit of latent speed,
+    ``stretch`` with the σ half of G left out (for an embedding [μ, σ]). Where the decoder
+    cross-fades across a short stretch of latent the mean moves fast there; along the data σ
+    varies between the RBF centres, which ``stretch`` counts and this does not. Measured on the
+    pendulum's saved decisions (docs/reports/decisions.md): as many misses as ``stretch`` and
+    three times its false alarms, so no config decides with it."""
+
+    def profile(self, a):
+        J = a.J[:, : a.J.shape[1] // 2].double()  # (M, D_μ, d) the μ half of [J_μ; J_σ]
+        return (J @ a.tangents().unsqueeze(-1)).squeeze(-1).norm(dim=-1)
 
 
 @register("lambda_max")

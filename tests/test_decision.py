@@ -52,6 +52,24 @@ def test_linear_map_profiles_are_closed_form(direction):
     assert torch.allclose(RULES["mf"]().profile(a), torch.tensor(mf, dtype=torch.float64), rtol=1e-9)
 
 
+B = torch.tensor([[0.0, 4.0], [1.0, -2.0], [5.0, 0.0]], dtype=torch.float64)
+
+
+@pytest.mark.parametrize("direction", [(1.0, 0.0), (0.0, 1.0), (0.6, -0.8)])
+def test_mean_stretch_reads_the_mean_half_of_the_jacobian(direction):
+    """f(z) = [A z, B z + c], an embedding [μ, σ]: the mean stretch along v is ‖A v‖ / ‖v‖ at
+    every point, whatever σ does, while the stretch is ‖[A; B] v‖ / ‖v‖."""
+    c = torch.tensor([1.0, 2.0, 3.0], dtype=torch.float64)
+    a = along(lambda z: torch.cat([z @ A.T, z @ B.T + c], -1), _line(direction))
+    v = torch.tensor(direction, dtype=torch.float64)
+    torch.testing.assert_close(RULES["mean_stretch"]().profile(a),
+                               torch.full((33,), float((A @ v).norm()), dtype=torch.float64),
+                               atol=1e-12, rtol=0)
+    both = float(torch.cat([A @ v, B @ v]).norm())
+    torch.testing.assert_close(RULES["stretch"]().profile(a),
+                               torch.full((33,), both, dtype=torch.float64), atol=1e-12, rtol=0)
+
+
 def crossfade(z: torch.Tensor, width: float = 0.05) -> torch.Tensor:
     """Two images a, b (orthogonal, ‖b − a‖ = sqrt 2 · 3) cross-faded along z₁ over ``width``:
     f(z) = a + s(z₁ / w)(b − a), s the logistic function. Rank one: G = s'² ‖b − a‖² / w² e₁e₁ᵀ."""
@@ -98,7 +116,7 @@ def test_geoals_rules_do_not_move_with_a_global_rescale_of_the_latent():
         fs = lambda x, s=s: f(x / s)  # noqa: E731
         dec = calibrate("stretch", fs, z * s, 1.0, ReferenceConfig(curves=50), seed=3)
         ratios[s] = dec.ratios(along(fs, resample(curve * s, 256)))  # τ = 1: "mf" is MF itself
-    for rule in ("stretch", "lambda_max"):
+    for rule in ("stretch", "mean_stretch", "lambda_max"):
         assert ratios[7.3][rule] == pytest.approx(ratios[1.0][rule], rel=1e-6), rule
     assert ratios[7.3]["mf"] == pytest.approx(ratios[1.0]["mf"] / 7.3**2, rel=1e-6)
 

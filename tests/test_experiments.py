@@ -124,7 +124,8 @@ def test_a_plugin_experiment_runs_through_the_stream_flow(arc_run):
         assert (folder / name).stat().st_size > 1000, name
     table = result.table()  # what `geoal run` prints: the decision, every rule's, the oracle's
     assert list(table.columns) == ["round", "pair", "rule", "ratio", "exceeds", "max_mf_over_tau",
-                                   "ratio_stretch", "ratio_lambda_max", "ratio_uncertainty",
+                                   "ratio_stretch", "ratio_mean_stretch", "ratio_lambda_max",
+                                   "ratio_uncertainty",
                                    "ratio_roundtrip", "off_curve"]
 
 
