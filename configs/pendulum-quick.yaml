@@ -12,7 +12,9 @@
 #       which is already the paper's ring of two arcs, and a larger fixed warm-up σ keeps the
 #       arcs short; a random start curled each arc (σ 0.4: A1→A2 cut across a curl, 40° jump)
 #       and σ ≥ 0.7 from a random start collapsed the posterior (reconstruction MSE = data
-#       variance)
+#       variance); σ 0.9 (float32, one thread, AVX-512 EPYC) kept round 0's arcs open on 5 of 5
+#       seeds where 0.8 curled 2, but ended every loop with a jump at the A4→A1 join: after
+#       0/5 against 3/5 (docs/reports/decisions.md)
 #   train.rbf_phase variance — the joint RBF phase spread the latents ≈ ×10 and tangled the arcs
 #   model.bandwidth cluster_spread, 256 centres — kernels as narrow as the arcs
 #   calibration.threshold quantile 0.999 — the decision is the maximum of 1 024 MF samples along
