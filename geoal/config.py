@@ -180,6 +180,11 @@ class TrainConfig(Strict):
     global std from ``init_std_fraction``). Not in the paper: a fixed, larger σ weighs the prior
     more — on the image pendulum it gives two clean arcs where a learned σ (→ 0.03) curls and
     crosses them (measured, see configs/pendulum.yaml)."""
+    warm_warmup_std: PositiveFloat | None = None
+    """The fixed warm-up std of a training warm-started from an earlier model (``warm_phases:
+    both``); None: ``warmup_std``. Not in the paper: a larger σ for round 0's training keeps the
+    pendulum's arcs open, while the retrainings that join demonstrations to the data may want
+    the smaller one (measured in docs/reports/decisions.md)."""
     init: Literal["random", "pca"] = "random"
     """How the encoder and decoder mean start. ``random``: PyTorch's default initialisation (the
     paper). ``pca``: first fitted for ``init_steps`` to the data's top-d principal components,

@@ -78,3 +78,22 @@ def test_a_warm_start_of_both_phases_keeps_the_latent_layout(trained_toy):
     assert warm.recon_mse < 1.5 * result.recon_mse
     after = result.model.state_dict()
     assert all(torch.equal(before[k], after[k]) for k in before)  # the init is left untouched
+
+
+@pytest.mark.parametrize("warm_std", [None, 0.3])
+def test_a_warm_start_fixes_its_own_warm_up_std(trained_toy, warm_std):
+    """``train.warm_warmup_std``: a warm-started training of both phases holds the global σ at
+    that value through its warm-up (the RBF phase leaves it), and at ``warmup_std`` without it;
+    a training from scratch always uses ``warmup_std``."""
+    from geoal.model import train_iwae
+
+    result, x = trained_toy
+    cfg = tiny_config(rbf_steps=20, warmup_steps=20, warm_phases="both", warmup_std=0.5,
+                      warm_warmup_std=warm_std, max_retries=0)
+    warm = train_iwae(cfg, x, seed=1, init=result.model)
+    cold = train_iwae(cfg, x, seed=1)
+    expected = 0.5 if warm_std is None else warm_std
+    torch.testing.assert_close(warm.model.log_std_global.exp(),
+                               torch.full_like(warm.model.log_std_global, expected))
+    torch.testing.assert_close(cold.model.log_std_global.exp(),
+                               torch.full_like(cold.model.log_std_global, 0.5))

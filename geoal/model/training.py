@@ -208,12 +208,15 @@ def train_once(
         model.variance = "global"
     else:
         model = IWAE(cfg.model).to(fabric.device)
+    fixed = cfg.train.warmup_std  # deviation (named in TrainConfig): σ fixed in the warm-up
+    if init is not None and cfg.train.warm_warmup_std is not None:
+        fixed = cfg.train.warm_warmup_std  # a warm start's own (TrainConfig.warm_warmup_std)
     with torch.no_grad():  # start the warm-up variance low (it learns slowly from neutral)
         std = x_train.std(0).clamp(min=1e-3) * cfg.train.init_std_fraction
-        if cfg.train.warmup_std is not None:  # deviation (named in TrainConfig): σ fixed
-            std = torch.full_like(std, cfg.train.warmup_std)
+        if fixed is not None:
+            std = torch.full_like(std, fixed)
         model.log_std_global.copy_(std.log())
-    model.log_std_global.requires_grad_(cfg.train.warmup_std is None)
+    model.log_std_global.requires_grad_(fixed is None)
     if cfg.train.init == "pca" and init is None:  # deviation (named in TrainConfig.init)
         pca_init(model, cfg.train, x_train, seed, history, fabric)
     if cfg.train.warmup_steps:
