@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import fcntl
 import os
 import signal
 import socket
@@ -85,25 +86,10 @@ def temporary_api() -> Iterator[str]:
     """
     port = free_port()
     api = f"http://127.0.0.1:{port}/api"
-    cmd = [prefect_command(), "server", "start", "--host", "127.0.0.1", "--port", str(port),
-           "--no-ui", "--analytics-off"]
-    linux = sys.platform.startswith("linux")
-    log = tempfile.TemporaryFile()  # noqa: SIM115 — a file, not a pipe: a full pipe blocks it
-    proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
-                            start_new_session=True,
-                            preexec_fn=_die_with_parent if linux else None)
+    with _one_start_at_a_time():
+        proc, log = _start_server(port, api)
     saved = os.environ.get("PREFECT_API_URL")
     try:
-        deadline = time.monotonic() + STARTUP_SECONDS
-        while not answers(api, timeout=1.0):
-            if proc.poll() is not None or time.monotonic() > deadline:
-                log.seek(0)
-                last = (log.read().decode(errors="replace").strip().splitlines() or ["no answer"])
-                raise ServerError(
-                    f"the temporary Prefect API did not start on port {port} ({last[-1]}); "
-                    "start a server with `geoal server` and set "
-                    "PREFECT_API_URL=http://127.0.0.1:4200/api")
-            time.sleep(0.1)
         os.environ["PREFECT_API_URL"] = api
         yield api
     finally:
@@ -115,10 +101,56 @@ def temporary_api() -> Iterator[str]:
             os.environ.pop("PREFECT_API_URL", None)
         else:
             os.environ["PREFECT_API_URL"] = saved
-        proc.terminate()
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+        _stop(proc)
         log.close()
+
+
+@contextlib.contextmanager
+def _one_start_at_a_time() -> Iterator[None]:
+    """Hold ``<PREFECT_HOME>/.geoal-server-start.lock`` (an exclusive ``flock``, waited for)
+    while a temporary server starts: the first server under a PREFECT_HOME creates and migrates
+    its database, and two doing so at once broke one of them ("Server stopped!", measured with
+    two `geoal run` commands started together in a fresh clone). Released once the server
+    answers."""
+    home = Path(os.environ.get("PREFECT_HOME") or Path.home() / ".prefect")
+    home.mkdir(parents=True, exist_ok=True)
+    with open(home / ".geoal-server-start.lock", "a") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)  # released when the file is closed
+        yield
+
+
+def _start_server(port: int, api: str):
+    """``prefect server start`` on ``port``, waited for until ``api`` answers: (process, log)."""
+    cmd = [prefect_command(), "server", "start", "--host", "127.0.0.1", "--port", str(port),
+           "--no-ui", "--analytics-off"]
+    linux = sys.platform.startswith("linux")
+    log = tempfile.TemporaryFile()  # noqa: SIM115 — a file, not a pipe: a full pipe blocks it
+    proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
+                            start_new_session=True,
+                            preexec_fn=_die_with_parent if linux else None)
+    try:
+        deadline = time.monotonic() + STARTUP_SECONDS
+        while not answers(api, timeout=1.0):
+            if proc.poll() is not None or time.monotonic() > deadline:
+                log.seek(0)
+                last = (log.read().decode(errors="replace").strip().splitlines() or ["no answer"])
+                raise ServerError(
+                    f"the temporary Prefect API did not start on port {port} ({last[-1]}); "
+                    "start a server with `geoal server` and set "
+                    "PREFECT_API_URL=http://127.0.0.1:4200/api")
+            time.sleep(0.1)
+    except BaseException:  # a failed start, or an interrupt while waiting: no server left
+        _stop(proc)
+        log.close()
+        raise
+    return proc, log
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    """Terminate a server, killing it after 10 s."""
+    proc.terminate()
+    try:
+        proc.wait(timeout=10)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()

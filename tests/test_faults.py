@@ -6,7 +6,8 @@ command two or three times in subprocesses).
     a full disk           one clear error, no half-written file; after freeing space a rerun
                           continues
     Prefect server        stops and comes back inside the client's retries: the run finishes;
-                          stays down: one clear error, and a rerun once it is back continues
+                          stays down: one clear error, and a rerun once it is back continues;
+                          two temporary servers started at once on a fresh home: both answer
     MLflow HTTP server    stops and comes back: the run finishes; stays down: one clear error,
                           and a rerun once it is back fills in the lost writes
     a Dask worker         SIGKILLed mid-lane: the lane runs again on a new worker, nothing lost;
@@ -417,6 +418,21 @@ def _mlflow(root: Path, port: int):
 def prefect_home(tmp_path, monkeypatch):
     """The test's Prefect server keeps its state in the test's folder."""
     monkeypatch.setenv("PREFECT_HOME", str(tmp_path / "prefect"))
+
+
+def test_temporary_apis_started_at_once_on_a_fresh_home_all_answer(tmp_path):
+    """Two commands started together in a fresh clone each start a temporary Prefect API under
+    the same new PREFECT_HOME: one creates the server's database while the other waits for it
+    (`geoal.prefect_api`), and both answer — two concurrent migrations left one server dead."""
+    code = ("from geoal.prefect_api import answers, temporary_api\n"
+            "with temporary_api() as api:\n    print(answers(api))")
+    env = {**os.environ, "PREFECT_HOME": str(tmp_path / "prefect")}
+    env.pop("PREFECT_API_URL", None)
+    procs = [subprocess.Popen([sys.executable, "-c", code], env=env, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for _ in range(2)]
+    outs = [proc.communicate(timeout=300) for proc in procs]
+    assert [proc.returncode for proc in procs] == [0, 0], [err[-2000:] for _, err in outs]
+    assert [out.strip() for out, _ in outs] == ["True", "True"]
 
 
 def test_a_prefect_server_restart_is_absorbed(reference, tmp_path, prefect_home):
