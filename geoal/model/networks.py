@@ -18,7 +18,7 @@ _ACTIVATIONS = {"softplus": F.softplus, "sigmoid": torch.sigmoid, "identity": la
 # the rows — what jacfwd under vmap does in d separate passes. Primal and tangents are kept
 # apart rather than stacked in one (B, 1 + d, w) batch: the primal stays contiguous for the
 # activations (torch's tanh is ≈ 3× slower on a strided row), and no layer concatenates
-# (`benchmarks/bench_decision.py`: the decoder's Jacobian ≈ 1.5× faster, bit-identical).
+# (docs/benchmarks.md: the pendulum decoder's Jacobian ≈ 1.5× faster, bit-identical).
 
 Dual = tuple[torch.Tensor, torch.Tensor]
 
