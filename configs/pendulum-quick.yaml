@@ -8,13 +8,17 @@
 #   stream.decision stretch — geoal's curve-level rule: the before-pattern on 5 of 5 seeds at
 #       round 0 against 4 of 5 under the paper's mf, which missed seed 0's A2→A3 cross-fade
 #       (a 45° jump at 0.29 τ; the stretch along it was 1.5× its threshold)
-#   train.init pca, train.warmup_std 0.8 — the encoder starts on the images' principal plane,
+#   train.init pca, a fixed warm-up σ — the encoder starts on the images' principal plane,
 #       which is already the paper's ring of two arcs, and a larger fixed warm-up σ keeps the
 #       arcs short; a random start curled each arc (σ 0.4: A1→A2 cut across a curl, 40° jump)
 #       and σ ≥ 0.7 from a random start collapsed the posterior (reconstruction MSE = data
-#       variance); σ 0.9 (float32, one thread, AVX-512 EPYC) kept round 0's arcs open on 5 of 5
-#       seeds where 0.8 curled 2, but ended every loop with a jump at the A4→A1 join: after
-#       0/5 against 3/5 (docs/reports/decisions.md)
+#       variance)
+#   train.warmup_std 0.9, train.warm_warmup_std 0.8 — round 0 warms up at σ 0.9, the warm-started
+#       retrainings at 0.8 (one thread, AVX-512 EPYC, 5 seeds): before/after 5/5 and 3/5 in
+#       float32, 3/5 and 3/5 in bf16-mixed, against 3/5 and 3/5, 3/5 and 1/5 with 0.8 throughout
+#       (0.8 curled an arc at round 0 on 2 seeds); 0.9 throughout kept round 0 open but left a
+#       jump at the A4→A1 join on 5 of 5 (after 0/5); every run of 0.9 / 0.8 ends smooth by the
+#       oracle, the failures are a smooth pair flagged at the last round
 #   train.rbf_phase variance — the joint RBF phase spread the latents ≈ ×10 and tangled the arcs
 #   model.bandwidth cluster_spread, 256 centres — kernels as narrow as the arcs
 #   calibration.threshold quantile 0.999 — the decision is the maximum of 1 024 MF samples along
@@ -61,7 +65,8 @@ train:
   batch_size: 64
   n_importance: 5
   init: pca
-  warmup_std: 0.8
+  warmup_std: 0.9
+  warm_warmup_std: 0.8
   warmup_steps: 1000
   rbf_phase: variance
   rbf_steps: 500
