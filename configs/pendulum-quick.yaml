@@ -16,7 +16,8 @@
 #   train.warmup_std 0.9, train.warm_warmup_std 0.8 — round 0 warms up at σ 0.9, the warm-started
 #       retrainings at 0.8 (one thread, AVX-512 EPYC, 5 seeds): before/after 5/5 and 3/5 in
 #       float32, 3/5 and 3/5 in bf16-mixed, against 3/5 and 3/5, 3/5 and 1/5 with 0.8 throughout
-#       (0.8 curled an arc at round 0 on 2 seeds); 0.9 throughout kept round 0 open but left a
+#       (at 0.8 an in-range geodesic cut a curled arc at round 0 on 2 seeds); 0.9 throughout kept
+#       round 0 right but left a
 #       jump at the A4→A1 join on 5 of 5 (after 0/5); every run of 0.9 / 0.8 ends smooth by the
 #       oracle, the failures are a smooth pair flagged at the last round
 #   train.rbf_phase variance — the joint RBF phase spread the latents ≈ ×10 and tangled the arcs
