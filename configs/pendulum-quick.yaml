@@ -17,9 +17,9 @@
 #       retrainings at 0.8 (one thread, AVX-512 EPYC, 5 seeds): before/after 5/5 and 3/5 in
 #       float32, 3/5 and 3/5 in bf16-mixed, against 3/5 and 3/5, 3/5 and 1/5 with 0.8 throughout
 #       (at 0.8 an in-range geodesic cut a curled arc at round 0 on 2 seeds); 0.9 throughout kept
-#       round 0 right but left a
-#       jump at the A4→A1 join on 5 of 5 (after 0/5); every run of 0.9 / 0.8 ends smooth by the
-#       oracle, the failures are a smooth pair flagged at the last round
+#       round 0 right but left a jump at the A4→A1 join on 5 of 5 (after 0/5); every run of
+#       0.9 / 0.8 ends smooth by the oracle, the failures are a smooth pair flagged at the last
+#       round
 #   train.rbf_phase variance — the joint RBF phase spread the latents ≈ ×10 and tangled the arcs
 #   model.bandwidth cluster_spread, 256 centres — kernels as narrow as the arcs
 #   calibration.threshold quantile 0.999 — the decision is the maximum of 1 024 MF samples along
