@@ -261,21 +261,26 @@ class Stretch(Rule):
     integrand of the curve's length (paper eq. length_final) per unit of latent length."""
 
     def profile(self, a):
-        return (a.J.double() @ a.tangents().unsqueeze(-1)).squeeze(-1).norm(dim=-1)
+        return _speed(a.J, a)
+
+
+def _speed(J: torch.Tensor, a: Along) -> torch.Tensor:
+    """‖J(c) ċ‖ / ‖ċ‖ at the curve's points for a Jacobian J (M, D, d) there: (M,) float64."""
+    return (J.double() @ a.tangents().unsqueeze(-1)).squeeze(-1).norm(dim=-1)
 
 
 @register("mean_stretch")
 class MeanStretch(Rule):
-    """‖J_μ(c) ċ‖ / ‖ċ‖ along the curve: the decoded mean's speed per unit of latent speed,
-    ``stretch`` with the σ half of G left out (for an embedding [μ, σ]). Where the decoder
+    """‖J_μ(c) ċ‖ / ‖ċ‖ along the curve: the decoded mean's speed per unit of latent speed (the
+    J_μ term of paper eq. length_final's integrand), ``stretch`` with the σ half of G left out
+    (for an embedding [μ, σ]). Where the decoder
     cross-fades across a short stretch of latent the mean moves fast there; along the data σ
     varies between the RBF centres, which ``stretch`` counts and this does not. Measured on the
     pendulum's saved decisions (docs/reports/decisions.md): as many misses as ``stretch`` and
     three times its false alarms, so no config decides with it."""
 
     def profile(self, a):
-        J = a.J[:, : a.J.shape[1] // 2].double()  # (M, D_μ, d) the μ half of [J_μ; J_σ]
-        return (J @ a.tangents().unsqueeze(-1)).squeeze(-1).norm(dim=-1)
+        return _speed(a.J[:, : a.J.shape[1] // 2], a)  # (M, D_μ, d): the μ half of [J_μ; J_σ]
 
 
 @register("lambda_max")
