@@ -1,14 +1,18 @@
-"""Round 0 of saved pendulum runs decided again under a scaled α (`calibration.alpha_scale`):
-per scale, each anchor pair's largest decoded step and every rule's ratio, and whether the
-before-pattern holds under each rule.
+"""Saved rounds of stream runs decided again under a scaled α (`calibration.alpha_scale`): per
+scale, each anchor pair's geodesic again, the oracle's figures of it (the pendulum's largest
+decoded step, the Panda's contact steps) and every rule's ratio; for the pendulum's round 0,
+whether the before-pattern holds under each rule.
 
     .venv/bin/python benchmarks/alpha_scale.py RUN_FOLDER [RUN_FOLDER ...] [--scales 1 3]
+        [--rounds 0 1 2]
 
-Each RUN_FOLDER is ``outputs/<name>/<parent run id>/`` of a pendulum stream run. α is set after
-training (`geoal.fit.fit`: calibrated, then scaled), so round 0's saved model with its α scaled,
+Each RUN_FOLDER is ``outputs/<name>/<parent run id>/`` of a stream run. α is set after
+training (`geoal.fit.fit`: calibrated, then scaled), so round r's saved model with its α scaled,
 τ and the reference curves recomputed under it, is the model a run with that
-``calibration.alpha_scale`` decides with at round 0. Later rounds depend on the loop's history
-and are not judged here.
+``calibration.alpha_scale`` decides with at round r — when the run's earlier rounds would have
+requested the same demonstrations under that scale. That holds for round 0 always, and for every
+round of a run with one pair whose every earlier round flagged it and that trains each round
+from scratch (panda-quick: the demonstrations a request records do not depend on the model).
 """
 
 from __future__ import annotations
@@ -27,22 +31,30 @@ from stream_rules import _config  # noqa: E402
 from geoal.experiments import experiment  # noqa: E402
 from geoal.fit import tau_of  # noqa: E402
 from geoal.model import with_alpha  # noqa: E402
-from geoal.store import DATA, RunStore  # noqa: E402
-from geoal.stream import Trajectory, round_data, round_decisions, round_fit, trajectories  # noqa: E402
+from geoal.store import DATA, DEMOS, RunStore  # noqa: E402
+from geoal.stream import (  # noqa: E402
+    Trajectory,
+    recorded,
+    round_data,
+    round_decisions,
+    round_fit,
+    trajectories,
+)
 
 
-def round_zero(folder: Path, scale: float) -> list[Trajectory]:
-    """Round 0's anchor trajectories (`geoal.stream.trajectories`) at α × ``scale``."""
+def scaled_round(folder: Path, scale: float, r: int = 0) -> list[Trajectory]:
+    """Round r's anchor trajectories (`geoal.stream.trajectories`) at α × ``scale``."""
     store = RunStore(folder)
     cfg = _config(store)
     x0 = store.arrays(DATA)["initial"]
-    x = round_data(x0, store, 0)
-    fit_ = round_fit(x0, store, 0, x)
+    x = round_data(x0, store, r)
+    fit_ = round_fit(x0, store, r, x)
     with_alpha(fit_.model, float(fit_.model.rbf.alpha) * scale)
     fit_ = dataclasses.replace(fit_, alpha=float(fit_.model.rbf.alpha),
                                tau=tau_of(fit_.model, fit_.latents, cfg, len(x0))[0])
-    decisions = round_decisions(fit_, cfg.stream, cfg.seed, 0, len(x0), x)
-    return trajectories(fit_, experiment(cfg).oracle, cfg.stream, decisions)
+    decisions = round_decisions(fit_, cfg.stream, cfg.seed, r, len(x0), x)
+    shown = [d.demo for d in recorded(store.arrays(DEMOS)) if d.round < r]
+    return trajectories(fit_, experiment(cfg).oracle, cfg.stream, decisions, shown)
 
 
 def before_ok(trajs: list[Trajectory], rule: str) -> bool:
@@ -52,23 +64,35 @@ def before_ok(trajs: list[Trajectory], rule: str) -> bool:
         **{f"max_angle_jump_{t.name}": t.metrics["max_angle_jump"] for t in trajs}})
 
 
+def _figures(t: Trajectory) -> str:
+    """The oracle's figures of one trajectory: the largest decoded step, or contact steps, jerk
+    and distance to the demonstrations."""
+    m = t.metrics
+    if "max_angle_jump" in m:
+        return f"{m['max_angle_jump']:.0f}°"
+    return (f"{m['contacts']:.0f} contact steps, jerk {m['jerk']:.3g}, "
+            f"{1000 * m['dist_to_demos']:.0f} mm to the demos")
+
+
 def main(argv: list[str]) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("folders", nargs="+", type=Path)
     parser.add_argument("--scales", nargs="+", type=float, default=[1.0, 3.0])
+    parser.add_argument("--rounds", nargs="+", type=int, default=[0])
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     ok = {}
     for folder in args.folders:
-        for scale in args.scales:
-            got = round_zero(folder, scale)
-            cells = " | ".join(f"{t.name} {t.metrics['max_angle_jump']:.0f}° mf "
-                               f"{t.ratios['mf']:.2f} stretch {t.ratios['stretch']:.2f}"
-                               for t in got)
-            print(f"{folder.name[:8]} α × {scale:g}: {cells}", flush=True)
-            for rule in ("mf", "stretch"):
-                ok.setdefault((scale, rule), []).append(before_ok(got, rule))
+        for r in args.rounds:
+            for scale in args.scales:
+                got = scaled_round(folder, scale, r)
+                cells = " | ".join(f"{t.name} {_figures(t)} mf {t.ratios['mf']:.2f} stretch "
+                                   f"{t.ratios['stretch']:.2f}" for t in got)
+                print(f"{folder.name[:8]} round {r} α × {scale:g}: {cells}", flush=True)
+                if r == 0 and "max_angle_jump" in got[0].metrics:
+                    for rule in ("mf", "stretch"):
+                        ok.setdefault((scale, rule), []).append(before_ok(got, rule))
     for (scale, rule), hits in sorted(ok.items()):
         print(f"α × {scale:g}, {rule}: before-pattern on {sum(hits)}/{len(hits)} runs")
 
