@@ -43,6 +43,12 @@ calibration:
   # geodesic cut back through the wall (8.8 × τ)
   threshold: quantile
   threshold_quantile: 0.999
+  # narrower RBF kernels, α × 2 of the paper's eq. upal (a deviation): at α × 1 the geodesic of
+  # seeds 1 and 4 kept crossing a thin high-MF region over the wall, shorter under G than every
+  # demonstration, up to the round limit (after 3/5, a third round did not help); at α × 2
+  # before 5/5, after 5/5 (float32, AMD EPYC, decided again on the saved rounds and seeds 1, 4
+  # run again; α × 3 missed seed 4's round-1 contact at 0.89 τ; docs/reports/decisions.md)
+  alpha_scale: 2.0
 stream:
   # the paper's rule: max MF > τ. geoal's stretch flagged a transition already learned without
   # contact (panda-quick seed 2, float32), which would ask again up to the round limit; mf agreed
