@@ -8,8 +8,10 @@ Each RUN_FOLDER is ``outputs/<name>/<parent run id>/`` of a stream run. A demons
 pair recorded before round r is in round r's training data; its encoder means, from the
 geodesic's start latent to its end latent, are a curve between the same ends. If that curve is
 shorter under G than the saved geodesic, a shorter way exists that the solver did not find (the
-solver's failure); if it is longer, the metric prefers the geodesic's way (the latent's, that
-is the training's). Both curves are measured alike: ``POINTS`` points equally spaced in latent
+solver's failure); if every one is longer while the geodesic runs through high MF and they do
+not, the metric prefers the geodesic's way (the latent's, that is the training's). Longer alone
+is no verdict: a learned transition's geodesic can be shorter than the demonstrations too
+(docs/reports/decisions.md). Both curves are measured alike: ``POINTS`` points equally spaced in latent
 arc length, each segment subdivided ``SUBDIVISIONS`` times, chords of [μ, σ] summed.
 """
 
@@ -78,7 +80,7 @@ def rows(folder: Path, only: str | None) -> list[dict]:
                         "median demo length": float(np.median(d_len)),
                         "demos": len(shown), "geodesic max MF/τ": g_mf,
                         "demo max MF/τ (shortest)": d_mf[int(np.argmin(d_len))],
-                        "failure": "solver" if min(d_len) < g_len else "latent", **oracle})
+                        "a demo is shorter": min(d_len) < g_len, **oracle})
     return out
 
 
