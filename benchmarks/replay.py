@@ -26,7 +26,7 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).parent))
-from pendulum_seeds import GAPS, SMOOTH_DEG  # noqa: E402
+from pendulum_seeds import after_ok, before_ok  # noqa: E402
 from stream_rules import _config  # noqa: E402
 
 from geoal.decision import along  # noqa: E402
@@ -35,11 +35,11 @@ from geoal.store import DATA, RunStore  # noqa: E402
 from geoal.stream import round_data, round_decisions, round_fit  # noqa: E402
 
 
-def saved_rounds(folder: Path, sets: list[str]) -> list[dict]:
-    """Per saved round, under the run's config with ``sets``: each pair's ratio under the
-    deciding rule, the loop's own flags and ratio, and the oracle's largest step."""
+def saved_rounds(folder: Path, variants: list[str]) -> list[dict]:
+    """Per saved round: the loop's own flag, ratio and largest decoded step per pair, and each
+    pair's ratio under the deciding rule of each variant (the round's model loaded once)."""
     store = RunStore(folder)
-    cfg = _config(store, sets)
+    cfgs = {v: _config(store, v.split()) for v in variants}
     x0 = store.arrays(DATA)["initial"]
     table = store.table("trajectories")
     out = []
@@ -50,46 +50,45 @@ def saved_rounds(folder: Path, sets: list[str]) -> list[dict]:
             continue
         x = round_data(x0, store, r)
         fit_ = round_fit(x0, store, r, x)
-        decisions = round_decisions(fit_, cfg.stream, cfg.seed, r, len(x0), x)
-        pairs = {}
-        for _, row in rows.iterrows():
-            name = row["pair"]
-            a = along(fit_.model.embedding, resample(torch.as_tensor(saved[f"{name}_points"]),
-                                                     len(saved[f"{name}_t"])))
-            pairs[name] = {"ratio": decisions.ratios(a)[decisions.rule],
-                           "flagged": bool(row["exceeds"]),
-                           "loop_ratio": float(row["ratio"]), "jump": float(row["max_angle_jump"])}
-        out.append({"round": r, "pairs": pairs})
+        curves = {name: along(fit_.model.embedding,
+                              resample(torch.as_tensor(saved[f"{name}_points"]),
+                                       len(saved[f"{name}_t"])))
+                  for name in rows["pair"]}
+        ratios = {}
+        for v, cfg in cfgs.items():
+            decisions = round_decisions(fit_, cfg.stream, cfg.seed, r, len(x0), x)
+            ratios[v] = {name: decisions.ratios(a)[decisions.rule] for name, a in curves.items()}
+        out.append({"round": r, "ratios": ratios,
+                    "flagged": dict(zip(rows["pair"], rows["exceeds"].astype(bool), strict=True)),
+                    "loop_ratio": dict(zip(rows["pair"], rows["ratio"], strict=True)),
+                    "jump": dict(zip(rows["pair"], rows["max_angle_jump"], strict=True))})
     return out
 
 
-def ratios(rnd: dict) -> dict[str, float]:
-    """Each pair's ratio under the deciding rule."""
-    return {p: v["ratio"] for p, v in rnd["pairs"].items()}
+def _row(rnd: dict, variant: str) -> dict:
+    """A round under one variant as `pendulum_seeds.before_ok` / `after_ok` read a rounds row."""
+    return {**{f"ratio_{p}": v for p, v in rnd["ratios"][variant].items()},
+            **{f"max_angle_jump_{p}": v for p, v in rnd["jump"].items()}}
 
 
-def replay(rounds: list[dict], limit: int) -> dict:
+def replay(rounds: list[dict], variant: str, limit: int) -> dict:
     """One run under one variant: before ok, and where it ends (stopped, round limit,
     diverged from the saved run)."""
-    first = ratios(rounds[0])
-    jumps0 = {p: v["jump"] for p, v in rounds[0]["pairs"].items()}
-    before = all((first[p] > 1) == (p in GAPS) for p in first) and all(
-        jumps0[p] <= SMOOTH_DEG for p in first if p not in GAPS)
+    before = before_ok(_row(rounds[0], variant))
     for rnd in rounds:
-        got = ratios(rnd)
-        flags = {p: got[p] > 1 for p in got}
-        cells = " ".join(f"{p} {got[p]:.2f}{'*' if flags[p] else ''} ({v['jump']:.0f}°)"
-                         for p, v in rnd["pairs"].items())
+        got = rnd["ratios"][variant]
+        flags = {p: v > 1 for p, v in got.items()}
+        cells = " ".join(f"{p} {got[p]:.2f}{'*' if flags[p] else ''} ({rnd['jump'][p]:.0f}°)"
+                         for p in got)
+        end = {"before": before, "last": cells}
         if not any(flags.values()):
-            after = all(v["jump"] <= SMOOTH_DEG for v in rnd["pairs"].values())
-            return {"before": before, "end": f"stops at round {rnd['round']}", "after": after,
-                    "last": cells}
+            return {**end, "end": f"stops at round {rnd['round']}",
+                    "after": after_ok(_row(rnd, variant))}
         if rnd["round"] == limit:
-            return {"before": before, "end": "round limit", "after": False, "last": cells}
-        if any(flags[p] != v["flagged"] for p, v in rnd["pairs"].items()):
-            return {"before": before, "end": f"diverges at round {rnd['round']}", "after": None,
-                    "last": cells}
-    return {"before": before, "end": "saved rounds end", "after": None, "last": cells}
+            return {**end, "end": "round limit", "after": False}
+        if flags != rnd["flagged"]:
+            return {**end, "end": f"diverges at round {rnd['round']}", "after": None}
+    return {**end, "end": "saved rounds end", "after": None}
 
 
 def main(argv: list[str]) -> None:
@@ -103,16 +102,15 @@ def main(argv: list[str]) -> None:
     variants = ["", *args.variant]
     tally: dict[str, list] = {v: [] for v in variants}
     for folder in args.folders:
-        limit, seed = (lambda c: (c.stream.rounds, c.seed))(_config(RunStore(folder)))
+        cfg = _config(RunStore(folder))
+        rounds = saved_rounds(folder, variants)
+        # the run's own settings must give the loop's ratios
+        dev = max(abs(rnd["ratios"][""][p] - rnd["loop_ratio"][p]) for rnd in rounds
+                  for p in rnd["loop_ratio"])
         for variant in variants:
-            rounds = saved_rounds(folder, variant.split())
-            got = replay(rounds, limit)
-            check = ""
-            if not variant:  # the run's own settings must give the loop's ratios
-                dev = max(abs(v["ratio"] - v["loop_ratio"]) for rnd in rounds
-                          for v in rnd["pairs"].values())
-                check = f" (max |ratio - loop's| = {dev:.1e})"
-            print(f"{folder.name[:8]} seed {seed} [{variant or 'as run'}]{check}: before "
+            got = replay(rounds, variant, cfg.stream.rounds)
+            check = "" if variant else f" (max |ratio - loop's| = {dev:.1e})"
+            print(f"{folder.name[:8]} seed {cfg.seed} [{variant or 'as run'}]{check}: before "
                   f"{got['before']}, {got['end']}, after {got['after']} | {got['last']}",
                   flush=True)
             tally[variant].append(got)
