@@ -42,19 +42,25 @@ from geoal.stream import (  # noqa: E402
 )
 
 
-def scaled_round(folder: Path, scale: float, r: int = 0) -> list[Trajectory]:
-    """Round r's anchor trajectories (`geoal.stream.trajectories`) at α × ``scale``."""
+def scaled_round(folder: Path, scales: list[float], r: int = 0) -> dict[float, list[Trajectory]]:
+    """Round r's anchor trajectories (`geoal.stream.trajectories`) at α × each of ``scales``,
+    the round's model loaded once."""
     store = RunStore(folder)
     cfg = _config(store)
     x0 = store.arrays(DATA)["initial"]
     x = round_data(x0, store, r)
     fit_ = round_fit(x0, store, r, x)
-    with_alpha(fit_.model, float(fit_.model.rbf.alpha) * scale)
-    fit_ = dataclasses.replace(fit_, alpha=float(fit_.model.rbf.alpha),
-                               tau=tau_of(fit_.model, fit_.latents, cfg, len(x0))[0])
-    decisions = round_decisions(fit_, cfg.stream, cfg.seed, r, len(x0), x)
+    alpha = float(fit_.model.rbf.alpha)  # the run's own (already calibrated and scaled) α
+    oracle = experiment(cfg).oracle
     shown = [d.demo for d in recorded(store.arrays(DEMOS)) if d.round < r]
-    return trajectories(fit_, experiment(cfg).oracle, cfg.stream, decisions, shown)
+    out = {}
+    for scale in scales:
+        with_alpha(fit_.model, alpha * scale)
+        scaled = dataclasses.replace(fit_, alpha=alpha * scale,
+                                     tau=tau_of(fit_.model, fit_.latents, cfg, len(x0))[0])
+        decisions = round_decisions(scaled, cfg.stream, cfg.seed, r, len(x0), x)
+        out[scale] = trajectories(scaled, oracle, cfg.stream, decisions, shown)
+    return out
 
 
 def before_ok(trajs: list[Trajectory], rule: str) -> bool:
@@ -85,8 +91,7 @@ def main(argv: list[str]) -> None:
     ok = {}
     for folder in args.folders:
         for r in args.rounds:
-            for scale in args.scales:
-                got = scaled_round(folder, scale, r)
+            for scale, got in scaled_round(folder, args.scales, r).items():
                 cells = " | ".join(f"{t.name} {_figures(t)} mf {t.ratios['mf']:.2f} stretch "
                                    f"{t.ratios['stretch']:.2f}" for t in got)
                 print(f"{folder.name[:8]} round {r} α × {scale:g}: {cells}", flush=True)
