@@ -40,16 +40,19 @@ SUBDIVISIONS = 8
 
 
 def measure(f, points: torch.Tensor, tau: float) -> tuple[float, float]:
-    """(length under G, max MF / τ) of the curve through ``points`` (T, d)."""
+    """(length under G, paper eq. length_final as summed chords of [μ, σ]; max MF / τ, MF of
+    eq. acqfct) of the curve through ``points`` (T, d)."""
     dense = subdivide(resample(points.double(), POINTS), SUBDIVISIONS).float()  # (M, d)
     return curve_length(f, dense), float(magnification_factor(f, dense).detach().max()) / tau
 
 
 def rows(folder: Path, only: str | None) -> list[dict]:
+    """One row per saved round and demonstrated pair (``only``: that pair alone)."""
     store = RunStore(folder)
     cfg = _config(store)
-    x0 = store.arrays(DATA)["initial"]
-    names = [p.name for p in pairs(len(store.arrays(DATA)["anchors"]), cfg.stream.cyclic)]
+    data = store.arrays(DATA)
+    x0 = data["initial"]
+    names = [p.name for p in pairs(len(data["anchors"]), cfg.stream.cyclic)]
     demos = recorded(store.arrays(DEMOS))
     table = store.table("trajectories")
     out = []
