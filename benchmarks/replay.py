@@ -27,12 +27,12 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).parent))
 from pendulum_seeds import after_ok, before_ok  # noqa: E402
-from stream_rules import _config  # noqa: E402
+from stream_rules import _config, round_models  # noqa: E402
 
 from geoal.decision import along  # noqa: E402
 from geoal.geometry import resample  # noqa: E402
 from geoal.store import DATA, RunStore  # noqa: E402
-from geoal.stream import round_data, round_decisions, round_fit  # noqa: E402
+from geoal.stream import round_decisions  # noqa: E402
 
 
 def saved_rounds(folder: Path, variants: list[str]) -> list[dict]:
@@ -43,13 +43,10 @@ def saved_rounds(folder: Path, variants: list[str]) -> list[dict]:
     x0 = store.arrays(DATA)["initial"]
     table = store.table("trajectories")
     out = []
-    for r in store.fitted_rounds():
-        saved = store.arrays(f"round-{r}/trajectories")
+    for r, saved, x, fit_ in round_models(store):
         rows = table[table["round"] == r]
-        if saved is None or rows.empty:
+        if rows.empty:
             continue
-        x = round_data(x0, store, r)
-        fit_ = round_fit(x0, store, r, x)
         curves = {name: along(fit_.model.embedding,
                               resample(torch.as_tensor(saved[f"{name}_points"]),
                                        len(saved[f"{name}_t"])))

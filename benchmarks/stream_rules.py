@@ -18,6 +18,7 @@ geodesic touches something.
 from __future__ import annotations
 
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +29,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 
 from geoal.config import ExperimentConfig  # noqa: E402
 from geoal.decision import BUILTIN  # noqa: E402
+from geoal.fit import Fit  # noqa: E402
 from geoal.store import DATA, RunStore  # noqa: E402
 from geoal.stream import judge, pairs, recorded, round_data, round_decisions, round_fit  # noqa: E402
 
@@ -49,16 +51,24 @@ def _config(store: RunStore, sets: list[str] = ()) -> ExperimentConfig:
     return config_from_dict(apply_overrides(tree, sets), "stream_rules")
 
 
-def _rejudged(store: RunStore, cfg: ExperimentConfig) -> pd.DataFrame:
-    data = store.arrays(DATA)
-    names = [p.name for p in pairs(len(data["anchors"]), cfg.stream.cyclic)]
-    rows = []
+def round_models(store: RunStore) -> Iterator[tuple[int, dict[str, np.ndarray], torch.Tensor, Fit]]:
+    """Each trained round of a saved stream run with saved geodesics, its model rebuilt: the
+    round r, its saved trajectories, its training data x (N, D) in the order of the fit's
+    latents, and the fit."""
+    x0 = store.arrays(DATA)["initial"]
     for r in store.fitted_rounds():
         saved = store.arrays(f"round-{r}/trajectories")
         if saved is None:
             continue
-        x = round_data(data["initial"], store, r)
-        fit_ = round_fit(data["initial"], store, r, x)
+        x = round_data(x0, store, r)
+        yield r, saved, x, round_fit(x0, store, r, x)
+
+
+def _rejudged(store: RunStore, cfg: ExperimentConfig) -> pd.DataFrame:
+    data = store.arrays(DATA)
+    names = [p.name for p in pairs(len(data["anchors"]), cfg.stream.cyclic)]
+    rows = []
+    for r, saved, x, fit_ in round_models(store):
         decisions = round_decisions(fit_, cfg.stream, cfg.seed, r, len(data["initial"]), x)
         for name in names:
             ratios = judge(decisions, fit_, torch.as_tensor(saved[f"{name}_points"]),
