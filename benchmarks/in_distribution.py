@@ -3,7 +3,7 @@ pendulum round, not only the four anchor pairs: geodesics between random pairs o
 training images, solved and judged as the loop judges the anchors' (`geoal.stream.trajectories`).
 
     .venv/bin/python benchmarks/in_distribution.py RUN_FOLDER [RUN_FOLDER ...] \
-        [--pairs 30] [--gaps 15] [--csv OUT.csv]
+        [--pairs 30] [--gaps 15] [--csv OUT.csv] [--set KEY=VALUE ...]
 
 Each RUN_FOLDER is ``outputs/<name>/<parent run id>/`` of a pendulum stream run. In its first and
 last trained round:
@@ -73,10 +73,11 @@ def sample_pairs(angles: np.ndarray, ranges: list[tuple[float, float]], n_in: in
     return out
 
 
-def run_rows(folder: Path, n_in: int, n_gap: int) -> list[dict]:
-    """One row per decision of the run's first and last trained round."""
+def run_rows(folder: Path, n_in: int, n_gap: int, sets: list[str] = ()) -> list[dict]:
+    """One row per decision of the run's first and last trained round, the run's config
+    changed by ``sets`` (``KEY=VALUE``: decision settings, which training does not read)."""
     store = RunStore(folder)
-    cfg = _config(store)
+    cfg = _config(store, sets)
     if cfg.data.kind != "pendulum":
         raise SystemExit(f"in_distribution: {folder} is a {cfg.data.kind} run; pendulum runs only")
     x0 = store.arrays(DATA)["initial"]
@@ -129,13 +130,15 @@ def main(argv: list[str]) -> None:
     parser.add_argument("--pairs", type=int, default=30)
     parser.add_argument("--gaps", type=int, default=15)
     parser.add_argument("--csv", type=Path)
+    parser.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
+                        help="judge under the run's config changed so (stream.reference.*)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
-    table = pd.DataFrame([row for f in args.folders for row in run_rows(f, args.pairs, args.gaps)])
+    table = pd.DataFrame([row for f in args.folders for row in run_rows(f, args.pairs, args.gaps, args.sets)])
     if args.csv:
         table.to_csv(args.csv, index=False)
-    alpha = _config(RunStore(args.folders[0])).stream.reference.false_alarm
+    alpha = _config(RunStore(args.folders[0]), args.sets).stream.reference.false_alarm
     print(markdown(summary(table, alpha), digits=3))
 
 

@@ -1,6 +1,6 @@
 # The pendulum experiment (paper Section pendulum_experiment) in under 8 minutes on 2 CPU cores:
 # lr 5e-4 and batch 64 instead of the paper's 1e-4 and 32, 1 000 + 500 training steps, at most
-# 3 retrainings. The choices beyond the paper, each a config field with its measured effect
+# 4 retrainings. The choices beyond the paper, each a config field with its measured effect
 # (docs/reports/pendulum.md and docs/reports/decisions.md; 5 seeds of this config):
 #   train.warmup_steps 1000 — with 1 500, each arc grew into a hairpin on 3 of 5 seeds in
 #       float32 and the in-range geodesic cut across its mouth (seed 0 A1→A2: 90° in one frame);
@@ -41,6 +41,10 @@
 #       unflagged; with it, misses of > 10° jumps 6 of 27 → 3 of 29 (those left at 10–12°),
 #       smooth in-distribution pairs flagged 8 of 45 → 10 of 47, before/after 3/5 and 1/5 either
 #       way on seeds 0–4 (docs/reports/decisions.md)
+#   stream.rounds 4 — at 3, float32 seed 4 reaches the limit with a smooth A2A3 flagged (1.71,
+#       4°); at 4 it stops by itself with every pair ≤ 9°: after 4/5 in float32 against 3/5 (seed
+#       3 ends on a smooth A3A4 at 1.04), bf16-mixed 3/5 either way (one thread, AVX-512 EPYC);
+#       a seed that stops earlier trains exactly as at 3
 #   stream.frame_spacing riemannian (the default) — frames at equal length under G, the geodesic
 #       at constant speed
 name: pendulum-quick
@@ -81,6 +85,6 @@ stream:
   warm_start: true
   reference:
     max_observation_edge: 3.0
-  rounds: 3
+  rounds: 4
   demo_frames: 600
   demos_per_request: 5

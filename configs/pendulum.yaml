@@ -7,10 +7,20 @@
 # of A1→A2, A2→A3, A3→A4, A4→A1): 15 000 — 7.6, 14.9, 1.56, 14.1 (the arcs grow long and
 # wiggle, A1→A2 cuts a bend); 7 500 — 1.53, 4.0, 1.49, 4.0; 5 000 — 1.38, 1.51, 0.89, 2.55. None
 # shows the paper's "only the gap pairs above τ"; 5 000 comes nearest and is kept.
-# The choices beyond the paper are those of configs/pendulum-quick.yaml (see its notes and the
-# docs/reports/pendulum.md): a PCA start and a fixed warm-up σ of 0.8, the RBF phase on
-# the variance only, kernels as narrow as the arcs, τ the 99.9th percentile of MF over the
-# training latents, five 600-frame demonstrations per request, frames at constant speed.
+# The choices beyond the paper are those of configs/pendulum-quick.yaml (see its notes and
+# docs/reports/pendulum.md): a PCA start, a fixed warm-up σ (0.9 for round 0, 0.8 for the
+# retrainings), the RBF phase on the variance only, kernels as narrow as the arcs, τ the 99.9th
+# percentile of MF over the training latents, five 600-frame demonstrations per request, frames
+# at constant speed, each retraining warm-started from the last round's model, and geoal's
+# `stretch` rule with references that follow the data in observation space too. Measured on
+# this config (docs/reports/decisions.md, 5 seeds, float32, one thread, AVX-512 EPYC):
+#   stream.decision stretch, stream.reference.false_alarm 0.01 — before/after 4/5 and 4/5; at
+#       the quick config's 0.05 an in-range pair ties the longest reference curves' maxima
+#       (1.00–1.01, smooth) on seeds 2 and 4 and round 0 fails there (replayed: before 3/5 at
+#       0.02); the paper's `mf` on the same round-0 models: before 1/5 (a smooth in-range pair
+#       at 1.3–2.5 τ on seeds 1, 2 and 4, seed 3's curled arc). Per random decision at 0.01 the
+#       bars are not met: 3.7 % of smooth in-distribution pairs flagged (2α = 2 %), 65 of 75
+#       round-0 gap pairs flagged
 name: pendulum
 seed: 0
 torch_threads: 2
@@ -34,18 +44,22 @@ train:
   batch_size: 32
   n_importance: 5
   init: pca
-  warmup_std: 0.8
+  warmup_std: 0.9
+  warm_warmup_std: 0.8
   warmup_steps: 5000
   rbf_phase: variance
   rbf_steps: 2000
   centre_refresh_every: 500
+  warm_phases: both
 calibration:
   threshold: quantile
   threshold_quantile: 0.999
 stream:
-  # the paper's rule; geoal's stretch rule, chosen for configs/pendulum-quick.yaml, was not
-  # measured on this config (docs/reports/decisions.md)
-  decision: mf
+  decision: stretch
+  warm_start: true
+  reference:
+    max_observation_edge: 3.0
+    false_alarm: 0.01
   rounds: 3
   demo_frames: 600
   demos_per_request: 5
