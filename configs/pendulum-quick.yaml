@@ -44,7 +44,8 @@
 #   stream.rounds 4 — at 3, float32 seed 4 reaches the limit with a smooth A2A3 flagged (1.71,
 #       4°); at 4 it stops by itself with every pair ≤ 9°: after 4/5 in float32 against 3/5 (seed
 #       3 ends on a smooth A3A4 at 1.04), bf16-mixed 3/5 either way (one thread, AVX-512 EPYC);
-#       a seed that stops earlier trains exactly as at 3
+#       a seed that stops earlier trains exactly as at 3. At this config's two threads the
+#       seeds come out otherwise: after 2/5 in float32, 3/5 in bf16-mixed (before 5/5 in both)
 #   stream.frame_spacing riemannian (the default) — frames at equal length under G, the geodesic
 #       at constant speed
 name: pendulum-quick
