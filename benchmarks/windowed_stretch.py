@@ -32,14 +32,13 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).parent))
+from pendulum_seeds import GAPS, after_ok, before_ok  # noqa: E402
 from stream_rules import IN_RANGE, SMOOTH_DEG, _config, round_models  # noqa: E402
 
-from geoal.decision import Threshold, _speed, along, reference_curves  # noqa: E402
+from geoal.decision import Stretch, Threshold, along, reference_curves  # noqa: E402
 from geoal.geometry import resample  # noqa: E402
 from geoal.seeding import derive_seed  # noqa: E402
 from geoal.store import DATA, RunStore  # noqa: E402
-
-GAPS = {"A2A3", "A4A1"}
 
 
 def _dense(poly: torch.Tensor, h: float) -> tuple[torch.Tensor, float]:
@@ -85,7 +84,7 @@ def run_decisions(folder: Path, windows: list[float]) -> list[dict]:
         h = median / 4
         dense = [_dense(c.double(), h) for c in curves]
         a = along(f, torch.cat([p for p, _ in dense]).to(latents.dtype))
-        profile = _speed(a.J, a)  # (sum P_i,) the pointwise stretch
+        profile = Stretch().profile(a)  # (sum P_i,) the pointwise stretch
         ends = np.cumsum([0] + [len(p) for p, _ in dense])
         profiles = [profile[i:j] for i, j in zip(ends[:-1], ends[1:], strict=True)]
         scale = float(profile.median())
@@ -98,7 +97,7 @@ def run_decisions(folder: Path, windows: list[float]) -> list[dict]:
             name = row["pair"]
             g, length = _dense(torch.as_tensor(saved[f"{name}_points"]).double(), h)
             b = along(f, g.to(latents.dtype))
-            p = _speed(b.J, b)
+            p = Stretch().profile(b)
             out.append({"seed": cfg.seed, "round": r, "pair": name, "jump": row["max_angle_jump"],
                         "loop": row["ratio"], "limit": cfg.stream.rounds,
                         "in_distribution": name in IN_RANGE["pendulum"] or name in asked,
@@ -108,18 +107,23 @@ def run_decisions(folder: Path, windows: list[float]) -> list[dict]:
     return out
 
 
+def _row(now: list[dict], key) -> dict:
+    """One round's decisions under ``key`` as `pendulum_seeds.before_ok` / `after_ok` read a
+    rounds row."""
+    return {**{f"ratio_{d['pair']}": d[key] for d in now},
+            **{f"max_angle_jump_{d['pair']}": d["jump"] for d in now}}
+
+
 def patterns(decisions: list[dict], key) -> tuple[bool, bool | None]:
     """(before ok, after ok) of one run judged by ``key``'s ratios; after is None where the
     ratios flag other pairs than the loop did before the run ends."""
     rounds = sorted({d["round"] for d in decisions})
-    first = [d for d in decisions if d["round"] == 0]
-    before = all((d[key] > 1) == (d["pair"] in GAPS) for d in first) and all(
-        d["jump"] <= SMOOTH_DEG for d in first if d["pair"] not in GAPS)
+    before = before_ok(_row([d for d in decisions if d["round"] == 0], key))
     for r in rounds:
         now = [d for d in decisions if d["round"] == r]
         flags = [d[key] > 1 for d in now]
         if not any(flags):
-            return before, all(d["jump"] <= SMOOTH_DEG for d in now)
+            return before, after_ok(_row(now, key))
         if flags != [d["loop"] > 1 for d in now]:
             return before, None
         if r == now[0]["limit"]:
