@@ -29,7 +29,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from pendulum_seeds import after_ok, before_ok  # noqa: E402
 from stream_rules import _config, round_models  # noqa: E402
 
-from geoal.decision import along  # noqa: E402
+from geoal.decision import Observed, along  # noqa: E402
 from geoal.geometry import resample  # noqa: E402
 from geoal.store import DATA, RunStore  # noqa: E402
 from geoal.stream import round_decisions  # noqa: E402
@@ -47,9 +47,10 @@ def saved_rounds(folder: Path, variants: list[str]) -> list[dict]:
         rows = table[table["round"] == r]
         if rows.empty:
             continue
+        data = Observed.of(fit_.model.embedding, fit_.latents, x)  # as round_decisions has it
         curves = {name: along(fit_.model.embedding,
                               resample(torch.as_tensor(saved[f"{name}_points"]),
-                                       len(saved[f"{name}_t"])))
+                                       len(saved[f"{name}_t"])), data=data)
                   for name in rows["pair"]}
         ratios = {}
         for v, cfg in cfgs.items():

@@ -24,6 +24,12 @@ Rules are looked up by name in `RULES` (a user's as ``module:ClassName``, `get_r
   cross-fades between two observations across a gap decodes blends no observation looks like;
   the encoder sends a blend to one side, and its decoding is that side's, not the blend. It
   reads the observation space only, so no reparametrisation of the latent moves it.
+* ``nearest_data`` — geoal's: how much farther a decoded point lies from the nearest training
+  observation than the model's own reconstruction of that observation, ‖μ(c) − x_n‖ /
+  ‖μ(m(x_n)) − x_n‖ (`Observed`). A cross-fade's blend is far from every observation, while a
+  point on the data's manifold is about as near its neighbour as the model reconstructs it,
+  wherever the model reconstructs well or badly. Observation space only, like ``roundtrip``,
+  with the data in place of an encoder applied to decoded points.
 
 geoal's rules are calibrated per curve (a deviation from the paper's pointwise τ):
 the profile is divided by its median over in-distribution reference curves of the same model
@@ -66,6 +72,16 @@ class Along:
     back: torch.Tensor | None = None
     """(M, D_μ) the decoded points encoded and decoded again, μ(m(μ(c))), where f has an
     encoder (`geoal.model.Embedding.reencoded`); None otherwise."""
+    near: torch.Tensor | None = None
+    """(M,) float64 each decoded point's distance to its nearest training observation over
+    that observation's reconstruction error (`Observed.nearest`), where the training data
+    were given; None otherwise."""
+
+    def part(self, i: int, j: int) -> Along:
+        """Points i…j − 1 of the curve, with what was computed there."""
+        return Along(self.points[i:j], self.y[i:j], self.J[i:j],
+                     None if self.back is None else self.back[i:j],
+                     None if self.near is None else self.near[i:j])
 
     def length(self) -> float:
         """Latent (Euclidean) length of the polyline through the points."""
@@ -80,15 +96,56 @@ class Along:
         return d / d.norm(dim=-1, keepdim=True).clamp(min=1e-300)
 
 
-def along(f: Map, points: torch.Tensor, chunk: int = 2048) -> Along:
+def along(f: Map, points: torch.Tensor, chunk: int = 2048, data: Observed | None = None) -> Along:
     """f and its Jacobian at ``points`` (M, d), in chunks (`geoal.geometry.value_and_jacobian`),
-    and the round trip through f's encoder where it has one (``f.reencoded``)."""
+    the round trip through f's encoder where it has one (``f.reencoded``), and the decoded
+    points' nearest training observations where ``data`` is given."""
     with torch.no_grad():
         parts = [value_and_jacobian(f, part) for part in points.split(chunk)]
         y = torch.cat([y for y, _ in parts])
         reencoded = getattr(f, "reencoded", None)
         back = None if reencoded is None else torch.cat([reencoded(p) for p in y.split(chunk)])
-    return Along(points, y, torch.cat([J for _, J in parts]), back)
+        near = None if data is None else data.nearest(y[:, : data.observations.shape[1]])
+    return Along(points, y, torch.cat([J for _, J in parts]), back, near)
+
+
+ERROR_FLOOR = 1e-6
+"""ζ of `Observed`: reconstruction errors are floored at this fraction of the observations'
+mean norm, so that a model that reconstructs its data exactly has a finite unit."""
+
+
+@dataclass(frozen=True)
+class Observed:
+    """The data a round's model trained on, for `NearestData`: the observations and how well
+    the model reconstructs each of them."""
+
+    observations: torch.Tensor
+    """(N, D) the training observations, float32."""
+    errors: torch.Tensor
+    """(N,) float64 ‖μ(m(x_n)) − x_n‖, the decoder mean at x_n's encoder mean, floored at
+    `ERROR_FLOOR` × mean ‖x_n‖ (a floor ζ, a deviation named here)."""
+
+    @classmethod
+    def of(cls, f: Map, latents: torch.Tensor, observations: torch.Tensor,
+           chunk: int = 4096) -> Observed:
+        """The data ``observations`` (N, D) with their encoder means ``latents`` (N, d) under
+        f = [μ, σ] (or f = μ: the first D outputs of f are the decoded mean)."""
+        x = observations.float()
+        with torch.no_grad():
+            recon = torch.cat([f(z)[:, : x.shape[1]] for z in latents.split(chunk)])  # (N, D)
+        errors = (recon.double() - x.double()).norm(dim=-1)
+        floor = ERROR_FLOOR * float(x.double().norm(dim=-1).mean())
+        return cls(x, errors.clamp(min=max(floor, 1e-300)))
+
+    def nearest(self, mean: torch.Tensor, chunk: int = 512) -> torch.Tensor:
+        """(M,) float64 ‖μ_m − x_n‖ / errors_n for each decoded mean μ_m (M, D), x_n the
+        observation nearest to it (found in float32, the distance taken in float64)."""
+        x, xx = self.observations, self.observations.pow(2).sum(-1)  # (N, D), (N,)
+        out = []
+        for m in mean.float().split(chunk):
+            n = ((m * m).sum(-1, keepdim=True) - 2 * m @ x.T + xx).argmin(-1)  # (B,)
+            out.append((m.double() - x[n].double()).norm(dim=-1) / self.errors[n])
+        return torch.cat(out) if out else torch.zeros(0, dtype=torch.float64)
 
 
 def conformal_threshold(maxima: torch.Tensor, false_alarm: float) -> float:
@@ -207,6 +264,8 @@ class Rule(Parametrised, ABC):
     """The threshold comes from reference curves (`threshold`); False: from τ."""
     needs_encoder: bool = False
     """The profile reads `Along.back`: the map must have an encoder (``f.reencoded``)."""
+    needs_data: bool = False
+    """The profile reads `Along.near`: the rules must be calibrated with the training data."""
 
     @abstractmethod
     def profile(self, a: Along) -> torch.Tensor:
@@ -234,7 +293,8 @@ class Rule(Parametrised, ABC):
 RULES: dict[str, type[Rule]] = {}
 """The rule registry: name → `Rule` subclass."""
 
-BUILTIN = ("mf", "stretch", "mean_stretch", "lambda_max", "uncertainty", "roundtrip")
+BUILTIN = ("mf", "stretch", "mean_stretch", "lambda_max", "uncertainty", "roundtrip",
+           "nearest_data")
 """The rules whose statistics every round records, whichever rule decides."""
 
 
@@ -320,6 +380,21 @@ class RoundTrip(Rule):
         return (mean - a.back.double()).pow(2).mean(-1).sqrt()
 
 
+@register("nearest_data")
+class NearestData(Rule):
+    """‖μ(c) − x_n‖ / ‖μ(m(x_n)) − x_n‖ at each point, x_n the training observation nearest to
+    the decoded point (`Observed.nearest`): 1 where the curve decodes as near the data as the
+    model reconstructs it, large on a cross-fade's blends, which no observation looks like."""
+
+    needs_data = True
+
+    def profile(self, a):
+        if a.near is None:
+            raise ValueError("the nearest_data rule needs the round's training data "
+                             "(geoal.decision.calibrate's data)")
+        return a.near
+
+
 def get_rule(spec: str | Mapping[str, object]) -> Rule:
     """A rule from its config entry (``stream.decision``, `geoal.parametrised.from_spec`): a
     registry name or ``module:ClassName``, alone or as ``{name: ..., <its parameters>}``.
@@ -338,6 +413,9 @@ class Decisions:
     """The rule that decides (``stream.decision``)."""
     rules: dict[str, Rule]
     thresholds: dict[str, Threshold]
+    data: Observed | None = None
+    """The training data the rules that need them read (`Rule.needs_data`); pass it to
+    `along` for the curves they judge."""
 
     def ratios(self, a: Along) -> dict[str, float]:
         """Every rule's statistic / threshold for one curve."""
@@ -355,28 +433,30 @@ class Decisions:
 
 
 def calibrate(spec: str | Mapping[str, object], f: Map, latents: torch.Tensor, tau: float,
-              cfg: ReferenceConfig, seed: int, observations: torch.Tensor | None = None
-              ) -> Decisions:
-    """The deciding rule ``spec`` and every built-in rule that applies to f (those that read an
-    encoder need one: `Rule.needs_encoder`), calibrated under one model: f its embedding,
-    ``latents`` (N, d) its training latents, τ its `geoal.fit.Fit` threshold; the reference
-    curves drawn from ``seed`` (through ``observations`` (N, D), the data the latents encode,
-    where ``cfg.max_observation_edge`` asks for them: `reference_curves`).
+              cfg: ReferenceConfig, seed: int, observations: torch.Tensor | None = None,
+              data: Observed | None = None) -> Decisions:
+    """The deciding rule ``spec`` and every built-in rule that applies (those that read an
+    encoder need f to have one, `Rule.needs_encoder`; those that read the training data need
+    ``data``, `Rule.needs_data`), calibrated under one model: f its embedding, ``latents``
+    (N, d) the training latents the reference curves run through, τ its `geoal.fit.Fit`
+    threshold; the reference curves drawn from ``seed`` (through ``observations`` (N, D), the
+    data those latents encode, where ``cfg.max_observation_edge`` asks for them:
+    `reference_curves`). ``data``: all the data the model trained on (`Observed`).
 
     Raises:
-        ValueError: the deciding rule needs an encoder that f does not have (`RoundTrip`).
+        ValueError: the deciding rule needs an encoder that f does not have (`RoundTrip`), or
+            the training data and ``data`` is None (`NearestData`).
     """
     deciding = get_rule(spec)
     encoder = hasattr(f, "reencoded")
-    rules = {n: RULES[n]() for n in BUILTIN if encoder or not RULES[n].needs_encoder}
+    rules = {n: RULES[n]() for n in BUILTIN
+             if (encoder or not RULES[n].needs_encoder) and (data is not None or not RULES[n].needs_data)}
     rules[deciding.name] = deciding
     reference: list[Along] = []
     if any(r.curve_calibrated for r in rules.values()):
         curves = reference_curves(latents, cfg, torch.Generator().manual_seed(seed), observations)
-        a = along(f, torch.cat(curves))
+        a = along(f, torch.cat(curves), data=data)
         ends = np.cumsum([0] + [len(c) for c in curves])
-        reference = [Along(a.points[i:j], a.y[i:j], a.J[i:j],
-                           None if a.back is None else a.back[i:j])
-                     for i, j in zip(ends[:-1], ends[1:], strict=True)]
+        reference = [a.part(i, j) for i, j in zip(ends[:-1], ends[1:], strict=True)]
     thresholds = {n: r.threshold(tau, reference, cfg.false_alarm) for n, r in rules.items()}
-    return Decisions(deciding.name, rules, thresholds)
+    return Decisions(deciding.name, rules, thresholds, data)

@@ -42,7 +42,7 @@ import torch
 
 from geoal import stop
 from geoal.config import ExperimentConfig, StreamConfig
-from geoal.decision import Decisions, along, calibrate
+from geoal.decision import Decisions, Observed, along, calibrate
 from geoal.errors import CheckpointError, ConfigError
 from geoal.fit import Fit, fit
 from geoal.geometry import (
@@ -197,16 +197,19 @@ def round_decisions(fit_: Fit, cfg: StreamConfig, seed: int, r: int, n_initial: 
     """Round r's decision rules, calibrated under ``fit_``'s model (reference curves drawn from
     the run's ``seed`` and the round, through the first ``n_initial`` training latents — the
     initial data — or all of them, as ``cfg.reference.data`` says). ``x`` (N, D): the training
-    data in the order of ``fit_.latents``, which ``cfg.reference.max_observation_edge`` needs."""
+    data in the order of ``fit_.latents``, which ``cfg.reference.max_observation_edge`` and the
+    rules that read the data (`geoal.decision.NearestData`) need."""
     n = n_initial if cfg.reference.data == "initial" else len(fit_.latents)
-    return calibrate(cfg.decision, fit_.model.embedding, fit_.latents[:n], fit_.tau, cfg.reference,
-                     derive_seed(seed, "reference", r), None if x is None else x[:n])
+    f = fit_.model.embedding
+    data = None if x is None else Observed.of(f, fit_.latents, x)
+    return calibrate(cfg.decision, f, fit_.latents[:n], fit_.tau, cfg.reference,
+                     derive_seed(seed, "reference", r), None if x is None else x[:n], data)
 
 
 def judge(decisions: Decisions, fit_: Fit, points: torch.Tensor, n: int) -> dict[str, float]:
     """Every rule's ratio for the curve through ``points`` (T, d), read at ``n`` points equally
     spaced in latent arc length (a geodesic's dense MF samples: n = len(g.t))."""
-    return decisions.ratios(along(fit_.model.embedding, resample(points, n)))
+    return decisions.ratios(along(fit_.model.embedding, resample(points, n), data=decisions.data))
 
 
 def trajectories(fit_: Fit, oracle: Oracle, cfg: StreamConfig, decisions: Decisions,

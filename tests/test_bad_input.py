@@ -121,7 +121,8 @@ def test_a_stream_flow_rejects_a_dimension_runner_or_rule_it_cannot_use(store, c
     _fails(capsys, ["run", "configs/panda-quick.yaml", "--runner", "dask"],
            "runner.kind: the panda flow is one loop")
     _fails(capsys, ["run", "configs/pendulum-quick.yaml", "--set", "stream.decision=bogus"],
-           "stream.decision: unknown rule 'bogus'; known: lambda_max, mean_stretch, mf, roundtrip, stretch")
+           "stream.decision: unknown rule 'bogus'; known: lambda_max, mean_stretch, mf, "
+           "nearest_data, roundtrip, stretch")
     _fails(capsys, ["run", "configs/pendulum-quick.yaml", "--set", "stream.reference.curves=5"],
            "stream.reference.curves")
     _fails(capsys, ["run", "configs/pendulum-quick.yaml", "--set", "stream.reference.curves=50",

@@ -15,6 +15,7 @@ from geoal.decision import (
     BUILTIN,
     RULES,
     Along,
+    Observed,
     Rule,
     along,
     calibrate,
@@ -176,12 +177,67 @@ def test_roundtrip_does_not_move_with_a_global_rescale_and_needs_an_encoder():
         fs = _Autoencoder(lambda x: mlp(x)[:, :3], lambda x, s=s: s * encoder(x), s)
         dec = calibrate("roundtrip", fs, z * s, 1.0, ReferenceConfig(curves=50), seed=3)
         ratios[s] = dec.ratios(along(fs, resample(curve * s, 256)))
-    assert set(ratios[1.0]) == set(BUILTIN)
+    assert set(ratios[1.0]) == set(BUILTIN) - {"nearest_data"}  # no training data given
     assert ratios[7.3]["roundtrip"] == pytest.approx(ratios[1.0]["roundtrip"], rel=1e-6)
     plain = calibrate("stretch", mlp, z, 1.0, ReferenceConfig(curves=50), seed=3)
-    assert set(plain.ratios(along(mlp, curve))) == set(BUILTIN) - {"roundtrip"}
+    assert set(plain.ratios(along(mlp, curve))) == set(BUILTIN) - {"roundtrip", "nearest_data"}
     with pytest.raises(ValueError, match="roundtrip rule needs an embedding with an encoder"):
         calibrate("roundtrip", mlp, z, 1.0, ReferenceConfig(curves=50), seed=3)
+
+
+def _off_range(n: int, eps: float, seed: int) -> torch.Tensor:
+    """(n, 3) offsets of norm ``eps`` orthogonal to range(A): data x = A z + e that `linear`
+    reconstructs to A z, each with error exactly ``eps``."""
+    normal = torch.linalg.svd(A).U[:, 2]  # (3,) spans the complement of range(A)
+    sign = torch.randint(0, 2, (n, 1), generator=torch.Generator().manual_seed(seed)) * 2 - 1
+    return eps * sign.double() * normal
+
+
+def test_nearest_data_is_one_on_the_data_and_the_closed_form_on_a_crossfade():
+    """f(z) = A z, data x_n = A z_n + e_n with e_n ⊥ range(A), ‖e_n‖ = ε: each x_n
+    reconstructs to A z_n with error ε, and at z = z_k the nearest observation is x_k, at
+    distance ε: the profile is 1. A cross-fade between images a and b, observed as a + e and
+    b + e' (‖e‖ = ‖e'‖ = ε, orthogonal to a, b and each other): at the fade's midpoint the blend
+    (a + b)/2 is sqrt(‖b − a‖²/4 + ε²) from both, the profile sqrt(‖b − a‖² / (4ε²) + 1)."""
+    z = _two_clusters(50, 3)
+    x = linear(z) + _off_range(50, 0.1, 0)
+    data = Observed.of(linear, z, x)
+    torch.testing.assert_close(data.errors, torch.full((50,), 0.1, dtype=torch.float64))
+    on = along(linear, z[:10], data=data)
+    torch.testing.assert_close(RULES["nearest_data"]().profile(on),
+                               torch.ones(10, dtype=torch.float64), rtol=1e-6, atol=0)
+    ends = crossfade(torch.tensor([[-1.0, 0.0], [1.0, 0.0]], dtype=torch.float64))  # a, b: (2, 8)
+    noise = torch.zeros(2, 8, dtype=torch.float64)
+    noise[0, 2], noise[1, 3] = 0.2, 0.2
+    fade = along(crossfade, _line((1.0, 0.0), 101),
+                 data=Observed.of(crossfade, torch.tensor([[-1.0, 0.0], [1.0, 0.0]],
+                                                          dtype=torch.float64), ends + noise))
+    profile = RULES["nearest_data"]().profile(fade)
+    gap = float((ends[1] - ends[0]).norm())  # ≈ 3 sqrt 2 (the ends are s(∓20) into the fade)
+    assert float(profile[50]) == pytest.approx(math.sqrt(gap**2 / (4 * 0.2**2) + 1), rel=1e-6)
+    assert float(profile[50]) == pytest.approx(float(profile.max()), rel=1e-12)
+    assert float(profile[0]) == pytest.approx(1.0, rel=1e-6)  # the curve's end is an observation's
+
+
+def test_nearest_data_does_not_move_with_a_global_rescale_and_needs_the_data():
+    """The same model in latent coordinates scaled by 7.3, the data unchanged: the ratio
+    (profile, reference curves, threshold) equal to 1e-6. Without the data the rule is not
+    recorded, and cannot decide."""
+    mlp, z = _mlp(0), _two_clusters(400, 1)
+    g = torch.Generator().manual_seed(7)
+    x = mlp(z).detach() + 0.05 * torch.randn(400, 6, generator=g, dtype=torch.float64)
+    curve = straight_line(z[0], z[-1], 64)
+    ratios = {}
+    for s in (1.0, 7.3):
+        fs = lambda v, s=s: mlp(v / s)  # noqa: E731
+        data = Observed.of(fs, z * s, x)
+        dec = calibrate("nearest_data", fs, z * s, 1.0, ReferenceConfig(curves=50), seed=3,
+                        data=data)
+        ratios[s] = dec.ratios(along(fs, resample(curve * s, 256), data=dec.data))
+    assert "nearest_data" in ratios[1.0]
+    assert ratios[7.3]["nearest_data"] == pytest.approx(ratios[1.0]["nearest_data"], rel=1e-6)
+    with pytest.raises(ValueError, match="nearest_data rule needs the round's training data"):
+        calibrate("nearest_data", mlp, z, 1.0, ReferenceConfig(curves=50), seed=3)
 
 
 def test_reference_curves_stay_inside_the_data_and_repeat_under_a_seed():
@@ -267,7 +323,7 @@ def test_mf_rule_is_the_geodesics_own_max_mf_over_tau():
     ratio = dec.ratios(along(f, resample(g.points, GeodesicOptions().mf_points)))["mf"]
     assert ratio == g.max_mf / 0.37
     assert dec.rule == "mf"  # every built-in rule that reads f alone (an MLP has no encoder)
-    assert set(dec.ratios(along(f, g.points))) == set(BUILTIN) - {"roundtrip"}
+    assert set(dec.ratios(along(f, g.points))) == set(BUILTIN) - {"roundtrip", "nearest_data"}
 
 
 class Doubled(Rule):

@@ -126,7 +126,7 @@ def test_a_plugin_experiment_runs_through_the_stream_flow(arc_run):
     assert list(table.columns) == ["round", "pair", "rule", "ratio", "exceeds", "max_mf_over_tau",
                                    "ratio_stretch", "ratio_mean_stretch", "ratio_lambda_max",
                                    "ratio_uncertainty",
-                                   "ratio_roundtrip", "off_curve"]
+                                   "ratio_roundtrip", "ratio_nearest_data", "off_curve"]
 
 
 def test_a_warm_started_round_starts_from_the_last_rounds_model(tmp_path):
