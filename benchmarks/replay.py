@@ -29,7 +29,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from pendulum_seeds import after_ok, before_ok  # noqa: E402
 from stream_rules import _config, round_models  # noqa: E402
 
-from geoal.decision import Observed, along  # noqa: E402
+from geoal.decision import along  # noqa: E402
 from geoal.geometry import resample  # noqa: E402
 from geoal.store import DATA, RunStore  # noqa: E402
 from geoal.stream import round_decisions  # noqa: E402
@@ -47,15 +47,15 @@ def saved_rounds(folder: Path, variants: list[str]) -> list[dict]:
         rows = table[table["round"] == r]
         if rows.empty:
             continue
-        data = Observed.of(fit_.model.embedding, fit_.latents, x)  # as round_decisions has it
+        decisions = {v: round_decisions(fit_, cfg.stream, cfg.seed, r, len(x0), x)
+                     for v, cfg in cfgs.items()}
+        data = next(iter(decisions.values())).data  # the round's data, the same for every variant
         curves = {name: along(fit_.model.embedding,
                               resample(torch.as_tensor(saved[f"{name}_points"]),
                                        len(saved[f"{name}_t"])), data=data)
                   for name in rows["pair"]}
-        ratios = {}
-        for v, cfg in cfgs.items():
-            decisions = round_decisions(fit_, cfg.stream, cfg.seed, r, len(x0), x)
-            ratios[v] = {name: decisions.ratios(a)[decisions.rule] for name, a in curves.items()}
+        ratios = {v: {name: d.ratios(a)[d.rule] for name, a in curves.items()}
+                  for v, d in decisions.items()}
         out.append({"round": r, "ratios": ratios,
                     "flagged": dict(zip(rows["pair"], rows["exceeds"].astype(bool), strict=True)),
                     "loop_ratio": dict(zip(rows["pair"], rows["ratio"], strict=True)),
