@@ -20,7 +20,8 @@
 #       0.02); the paper's `mf` on the same round-0 models: before 1/5 (a smooth in-range pair
 #       at 1.3–2.5 τ on seeds 1, 2 and 4, seed 3's curled arc). Per random decision at 0.01 the
 #       bars are not met: 3.7 % of smooth in-distribution pairs flagged (2α = 2 %), 65 of 75
-#       round-0 gap pairs flagged
+#       round-0 gap pairs flagged. As shipped (two threads; `auto` trains bf16-mixed there):
+#       before/after 4/5 and 5/5 (seed 3's A3A4 arc curls at round 0), 6–9 min per seed
 name: pendulum
 seed: 0
 torch_threads: 2
