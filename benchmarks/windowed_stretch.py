@@ -84,10 +84,10 @@ def run_decisions(folder: Path, windows: list[float]) -> list[dict]:
         h = median / 4
         dense = [_dense(c.double(), h) for c in curves]
         a = along(f, torch.cat([p for p, _ in dense]).to(latents.dtype))
-        profile = Stretch().profile(a)  # (sum P_i,) the pointwise stretch
         ends = np.cumsum([0] + [len(p) for p, _ in dense])
-        profiles = [profile[i:j] for i, j in zip(ends[:-1], ends[1:], strict=True)]
-        scale = float(profile.median())
+        # per curve, as geoal.decision.calibrate: a tangent must not span two curves' join
+        profiles = [Stretch().profile(a.part(i, j)) for i, j in zip(ends[:-1], ends[1:], strict=True)]
+        scale = float(torch.cat(profiles).median())
         lengths = tuple(length for _, length in dense)
         ks = {c: max(1, round(c * median / h)) for c in windows}
         thresholds = {c: Threshold(None, scale, tuple(float(_windowed(p, k).max()) / scale
