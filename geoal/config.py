@@ -353,6 +353,15 @@ class ReferenceConfig(Strict):
     after round 0 has trained."""
     spacing: PositiveFloat = 1.0
     """Points along a reference curve, as a fraction of the median k-NN edge apart."""
+    curve: Literal["graph", "geodesic"] = "graph"
+    """What a reference curve is between its two end latents: ``graph``, the shortest path of
+    the k-NN graph itself; ``geodesic``, the geodesic between the path's two ends that the
+    stream's decisions solve (`geoal.stream.decide`, started from the round's latent graph),
+    resampled to the path's number of points. A decision's curve is a geodesic, which cuts the
+    corners a graph path follows along the data: the conformal threshold bounds the false-alarm
+    rate of curves exchangeable with the references, so geodesic references are the same kind
+    of curve the decisions judge (a deviation from graph references; one geodesic per
+    reference curve and round, ≈ 0.25 s each on the pendulum, docs/speed.md)."""
     max_observation_edge: Annotated[float, Field(ge=1)] | None = None
     """Also drop edges whose two training observations (the data, not their decodings) lie
     farther apart than this multiple of the median k-NN edge's observation distance; None keeps

@@ -44,7 +44,7 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -219,6 +219,16 @@ def reference_curves(latents: torch.Tensor, cfg: ReferenceConfig, generator: tor
         n = max(2, math.ceil(length / (cfg.spacing * median)) + 1)
         curves.append(resample(poly, n).to(latents.dtype))
     return curves
+
+
+Solver = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+"""The curve a decision takes between two latents: (d,), (d,) → (T, d), its ends included."""
+
+
+def geodesic_references(paths: Sequence[torch.Tensor], solve: Solver) -> list[torch.Tensor]:
+    """Each reference path (P_i, d) replaced by ``solve``'s curve between its two ends,
+    resampled to P_i points equally spaced in latent arc length (`ReferenceConfig.curve`)."""
+    return [resample(solve(p[0], p[-1]).to(p.dtype), len(p)) for p in paths]
 
 
 @dataclass(frozen=True)
@@ -434,7 +444,7 @@ class Decisions:
 
 def calibrate(spec: str | Mapping[str, object], f: Map, latents: torch.Tensor, tau: float,
               cfg: ReferenceConfig, seed: int, observations: torch.Tensor | None = None,
-              data: Observed | None = None) -> Decisions:
+              data: Observed | None = None, solve: Solver | None = None) -> Decisions:
     """The deciding rule ``spec`` and every built-in rule that applies (those that read an
     encoder need f to have one, `Rule.needs_encoder`; those that read the training data need
     ``data``, `Rule.needs_data`), calibrated under one model: f its embedding, ``latents``
@@ -442,10 +452,13 @@ def calibrate(spec: str | Mapping[str, object], f: Map, latents: torch.Tensor, t
     threshold; the reference curves drawn from ``seed`` (through ``observations`` (N, D), the
     data those latents encode, where ``cfg.max_observation_edge`` asks for them:
     `reference_curves`). ``data``: all the data the model trained on (`Observed`).
+    ``solve``: the curve a decision takes between two latents, which ``cfg.curve: geodesic``
+    puts in place of each graph path between the same ends (`geodesic_references`).
 
     Raises:
-        ValueError: the deciding rule needs an encoder that f does not have (`RoundTrip`), or
-            the training data and ``data`` is None (`NearestData`).
+        ValueError: the deciding rule needs an encoder that f does not have (`RoundTrip`), the
+            training data and ``data`` is None (`NearestData`), or ``cfg.curve`` is
+            ``geodesic`` and ``solve`` is None.
     """
     deciding = get_rule(spec)
     encoder = hasattr(f, "reencoded")
@@ -455,6 +468,11 @@ def calibrate(spec: str | Mapping[str, object], f: Map, latents: torch.Tensor, t
     reference: list[Along] = []
     if any(r.curve_calibrated for r in rules.values()):
         curves = reference_curves(latents, cfg, torch.Generator().manual_seed(seed), observations)
+        if cfg.curve == "geodesic":
+            if solve is None:
+                raise ValueError("calibrate: stream.reference.curve 'geodesic' needs the "
+                                 "decisions' geodesic solver (solve)")
+            curves = geodesic_references(curves, solve)
         a = along(f, torch.cat(curves), data=data)
         ends = np.cumsum([0] + [len(c) for c in curves])
         reference = [a.part(i, j) for i, j in zip(ends[:-1], ends[1:], strict=True)]

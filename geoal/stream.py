@@ -193,17 +193,24 @@ def frame_points(g: Geodesic, f, cfg: StreamConfig) -> tuple[torch.Tensor, np.nd
 
 
 def round_decisions(fit_: Fit, cfg: StreamConfig, seed: int, r: int, n_initial: int,
-                    x: torch.Tensor | None = None) -> Decisions:
+                    x: torch.Tensor | None = None, graph: LatentGraph | None = None) -> Decisions:
     """Round r's decision rules, calibrated under ``fit_``'s model (reference curves drawn from
     the run's ``seed`` and the round, through the first ``n_initial`` training latents — the
     initial data — or all of them, as ``cfg.reference.data`` says). ``x`` (N, D): the training
     data in the order of ``fit_.latents``, which ``cfg.reference.max_observation_edge`` and the
-    rules that read the data (`geoal.decision.NearestData`) need."""
+    rules that read the data (`geoal.decision.NearestData`) need. ``graph``: the round's
+    `round_graph`, which geodesic references (``cfg.reference.curve``) start from as the
+    decisions do (None builds one over the training latents)."""
     n = n_initial if cfg.reference.data == "initial" else len(fit_.latents)
     f = fit_.model.embedding
     data = None if x is None else Observed.of(f, fit_.latents, x)
+    solve = None
+    if cfg.reference.curve == "geodesic":
+        if graph is None:
+            graph = round_graph(fit_, fit_.latents[:0], cfg)
+        solve = lambda z0, z1: decide(fit_, z0, z1, cfg, graph).points  # noqa: E731
     return calibrate(cfg.decision, f, fit_.latents[:n], fit_.tau, cfg.reference,
-                     derive_seed(seed, "reference", r), None if x is None else x[:n], data)
+                     derive_seed(seed, "reference", r), None if x is None else x[:n], data, solve)
 
 
 def judge(decisions: Decisions, fit_: Fit, points: torch.Tensor, n: int) -> dict[str, float]:
@@ -212,12 +219,20 @@ def judge(decisions: Decisions, fit_: Fit, points: torch.Tensor, n: int) -> dict
     return decisions.ratios(along(fit_.model.embedding, resample(points, n), data=decisions.data))
 
 
+def anchor_latents(fit_: Fit, oracle: Oracle) -> torch.Tensor:
+    """The oracle's anchors encoded under ``fit_``'s model: (A, d)."""
+    return fit_.model.encoder_means(torch.as_tensor(oracle.anchor_observations()))
+
+
 def trajectories(fit_: Fit, oracle: Oracle, cfg: StreamConfig, decisions: Decisions,
-                 shown: Sequence[Demonstration] = ()) -> list[Trajectory]:
+                 shown: Sequence[Demonstration] = (), graph: LatentGraph | None = None
+                 ) -> list[Trajectory]:
     """Geodesics between the anchors' latents under ``fit_``'s model, every rule's statistic
-    along them, their decoded frames and the oracle's figures of them."""
-    anchors = fit_.model.encoder_means(torch.as_tensor(oracle.anchor_observations()))  # (A, d)
-    graph = round_graph(fit_, anchors, cfg)  # one graph for the round's pairs
+    along them, their decoded frames and the oracle's figures of them. ``graph``: the round's
+    `round_graph` over the anchors (None builds it)."""
+    anchors = anchor_latents(fit_, oracle)  # (A, d)
+    if graph is None:  # one graph for the round's pairs
+        graph = round_graph(fit_, anchors, cfg)
     out = []
     for pair in pairs(len(anchors), cfg.cyclic):
         stop.check()  # a geodesic takes up to seconds
@@ -418,7 +433,7 @@ def decide_in_run(store: RunStore, cfg: StreamConfig, seed: int, r: int | None =
     t1 = time.perf_counter()
     g = decide(fit_, z0, z1, cfg, graph)
     seconds = time.perf_counter() - t1
-    decisions = round_decisions(fit_, cfg, seed, r, len(data["initial"]), x)
+    decisions = round_decisions(fit_, cfg, seed, r, len(data["initial"]), x, graph)
     return RunDecision(name, r, g, fit_.tau, decisions.rule,
                        judge(decisions, fit_, g.points, len(g.t)), t1 - t0, seconds)
 
@@ -456,8 +471,9 @@ def stream_round(cfg: ExperimentConfig, x0: np.ndarray, oracle: Oracle, store: R
     fitted, _ = store.fit_or_load(r, x, lambda: fit(
         cfg, x, seed, n_initial=len(x0),
         init=load_model(store.round_dir(r - 1) / "model.pt")[0] if scfg.warm_start and r else None))
-    decisions = round_decisions(fitted, scfg, seed, r, len(x0), x)
-    trajs = trajectories(fitted, oracle, scfg, decisions, [d.demo for d in shown])
+    graph = round_graph(fitted, anchor_latents(fitted, oracle), scfg)  # the decisions' and the references'
+    decisions = round_decisions(fitted, scfg, seed, r, len(x0), x, graph)
+    trajs = trajectories(fitted, oracle, scfg, decisions, [d.demo for d in shown], graph)
     exceeding = [k for k, t in enumerate(trajs) if t.exceeds]
     requested = exceeding if r < scfg.rounds else []
     earlier = {(d.pair, d.index): d for d in state.demos if d.round == r}

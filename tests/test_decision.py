@@ -279,6 +279,34 @@ def test_reference_curves_do_not_cross_a_fold_of_the_latent():
         reference_curves(z, cfg, torch.Generator().manual_seed(1))
 
 
+def test_geodesic_references_are_the_solvers_curves_between_the_graph_paths_ends():
+    """f(z) = A z: geodesics are straight lines, so with ``curve: geodesic`` (the real solver
+    between each graph path's ends) every reference curve is its chord, with the path's number
+    of points, and its stretch profile is the closed form ‖A u‖ of the chord's direction u at
+    every point — the threshold's maxima are those values over their median — where the graph
+    paths between the same ends zigzag through the data. Without a solver it is refused."""
+    z = _two_clusters(400, 6)
+    cfg = ReferenceConfig(curves=40, curve="geodesic")
+    paths = reference_curves(z, cfg, torch.Generator().manual_seed(2))
+
+    def solve(z0, z1):
+        return geodesic(linear, z0, z1, method="discrete", n_points=16).points
+
+    dec = calibrate("stretch", linear, z, 1.0, cfg, seed=2, solve=solve)
+    t = dec.thresholds["stretch"]
+    chords = torch.stack([p[-1] - p[0] for p in paths])  # (n, d)
+    closed = (chords @ A.T).norm(dim=-1) / chords.norm(dim=-1)  # ‖A u‖ per reference curve
+    torch.testing.assert_close(torch.tensor(t.maxima, dtype=torch.float64) * t.scale, closed,
+                               atol=1e-6, rtol=0)
+    lengths = torch.tensor(t.lengths, dtype=torch.float64)
+    torch.testing.assert_close(lengths, chords.norm(dim=-1), atol=1e-6, rtol=0)  # straight
+    graph = calibrate("stretch", linear, z, 1.0, ReferenceConfig(curves=40), seed=2)
+    bent = torch.tensor(graph.thresholds["stretch"].lengths) > chords.norm(dim=-1) * 1.01
+    assert int(bent.sum()) > 20  # the same ends: the graph paths zigzag through the data
+    with pytest.raises(ValueError, match="needs the decisions' geodesic solver"):
+        calibrate("stretch", linear, z, 1.0, cfg, seed=2)
+
+
 @pytest.mark.parametrize("false_alarm", [0.05, 0.2])
 def test_the_conformal_threshold_flags_its_share_of_exchangeable_curves(false_alarm):
     """Reference and test curves drawn alike: straight unit segments in uniform random
