@@ -361,7 +361,10 @@ class ReferenceConfig(Strict):
     corners a graph path follows along the data: the conformal threshold bounds the false-alarm
     rate of curves exchangeable with the references, so geodesic references are the same kind
     of curve the decisions judge (a deviation from graph references; one geodesic per
-    reference curve and round, ≈ 0.25 s each on the pendulum, docs/speed.md)."""
+    reference curve and round, ≈ 0.25 s each on the pendulum, docs/speed.md). Measured on
+    pendulum-quick (docs/reports/decisions.md): fewer false alarms and most gaps missed —
+    where the latent folds, geodesics between connected latents cross the folds — so no
+    config uses it."""
     max_observation_edge: Annotated[float, Field(ge=1)] | None = None
     """Also drop edges whose two training observations (the data, not their decodings) lie
     farther apart than this multiple of the median k-NN edge's observation distance; None keeps
