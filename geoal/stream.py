@@ -208,7 +208,9 @@ def round_decisions(fit_: Fit, cfg: StreamConfig, seed: int, r: int, n_initial: 
     if cfg.reference.curve == "geodesic":
         if graph is None:
             graph = round_graph(fit_, fit_.latents[:0], cfg)
-        solve = lambda z0, z1: decide(fit_, z0, z1, cfg, graph).points  # noqa: E731
+
+        def solve(z0: torch.Tensor, z1: torch.Tensor) -> torch.Tensor:  # (T, d), as `decide`
+            return decide(fit_, z0, z1, cfg, graph).points
     return calibrate(cfg.decision, f, fit_.latents[:n], fit_.tau, cfg.reference,
                      derive_seed(seed, "reference", r), None if x is None else x[:n], data, solve)
 
