@@ -231,6 +231,47 @@ def test_decide_repeats_the_runs_own_decisions_and_refuses_bad_input(pendulum_ru
     assert "no stream run" in capsys.readouterr().err
 
 
+def test_geodesic_references_are_the_rounds_own_decisions(pendulum_run):
+    """``stream.reference.curve: geodesic`` on the run's last round: every reference curve is
+    the decision `geoal.stream.decide` makes between its k-NN path's ends under the round's
+    graph (the same points, resampled to the path's count), and the thresholds come from them
+    — the graph paths' thresholds are other numbers."""
+    import torch
+
+    from geoal.config import ReferenceConfig
+    from geoal.decision import reference_curves
+    from geoal.experiments import experiment
+    from geoal.geometry import resample
+    from geoal.seeding import derive_seed
+    from geoal.store import DATA
+    from geoal.stream import (
+        anchor_latents,
+        decide,
+        round_data,
+        round_decisions,
+        round_fit,
+        round_graph,
+    )
+
+    cfg, _, result = pendulum_run
+    store = RunStore(result.out)
+    x0, r = store.arrays(DATA)["initial"], store.fitted_rounds()[-1]
+    x = round_data(x0, store, r)
+    fit_ = round_fit(x0, store, r, x)
+    scfg = cfg.stream.model_copy(update={"reference": ReferenceConfig(curves=20, curve="geodesic")})
+    graph = round_graph(fit_, anchor_latents(fit_, experiment(cfg).oracle), scfg)
+    geo = round_decisions(fit_, scfg, cfg.seed, r, len(x0), x, graph)
+    paths = reference_curves(fit_.latents[: len(x0)], scfg.reference,
+                             torch.Generator().manual_seed(derive_seed(cfg.seed, "reference", r)))
+    lengths = [float((c[1:] - c[:-1]).norm(dim=-1).sum())
+               for c in (resample(decide(fit_, p[0], p[-1], scfg, graph).points, len(p))
+                         for p in paths)]
+    assert geo.thresholds["stretch"].lengths == pytest.approx(lengths, rel=1e-5)
+    plain = scfg.model_copy(update={"reference": ReferenceConfig(curves=20)})
+    graph_paths = round_decisions(fit_, plain, cfg.seed, r, len(x0), x, graph)
+    assert graph_paths.thresholds["stretch"].lengths != geo.thresholds["stretch"].lengths
+
+
 @pytest.fixture(scope="module")
 def pendulum_quick_round_zero():
     """configs/pendulum-quick.yaml, seed 0, round 0 (≈ 1½ min): the fit, the trajectories of
