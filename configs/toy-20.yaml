@@ -28,7 +28,9 @@ train:
 acquisition:
   # mf_loss: mf's and max_loss's rankings interleaved (each fills the region the other
   # leaves: the transition, the missing arc); mf_kcentre: a batch spread by k-centre
-  # over the top 3k MF points (docs/reports/toy.md)
+  # over the top 3k MF points. Measured at 20 seeds (configs/toy-20.yaml, docs/reports/toy.md):
+  # mf_loss's AUC 1.00× mf's (p = 0.92) and 1.06× max_loss's; mf_kcentre 1.05× mf's (worse,
+  # p = 0.021)
   strategies: [mf, max_entropy, random, max_loss, mf_diverse, mf_loss, mf_kcentre]
   seeds: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19]
   k: 10
