@@ -1,7 +1,7 @@
 """Paired comparisons of a pool run's strategies, for the toy report: per pair of strategies the
 AUC and final-error ratios paired by seed (geometric mean), the seeds won, the t-test of the
 per-seed log ratio against 0 and a bootstrap 95 % interval of the ratio (seeds resampled);
-then the per-region means, where the picks landed and every stopping rule judged after the
+then the per-region means and paired AUC ratios, where the picks landed and every stopping rule judged after the
 fact (`geoal.report.stopping`).
 
     .venv/bin/python benchmarks/toy_paired.py outputs/<name>/<parent run id> [--pairs A/B ...]
@@ -56,6 +56,24 @@ def labels_to_match(rounds: pd.DataFrame, target: str = "random") -> pd.DataFram
     return pd.DataFrame(rows)
 
 
+REGIONS = ("missing", "transition", "rest")
+
+
+def region_pairs(lanes: pd.DataFrame, pairs: list[tuple[str, str]]) -> pd.DataFrame:
+    """Per pair of strategies, the AUC ratio of each test region's error paired by seed, with
+    the t-test p of its log ratio (`paired_test`), for the pairs that name mf or max_loss."""
+    rows = []
+    for a, b in pairs:
+        if not {"mf", "max_loss"} & {a, b}:
+            continue
+        row = {"a / b": f"{a} / {b}"}
+        for region in REGIONS:
+            t = paired_test(lanes, a, b, f"auc_{region}")
+            row |= {f"AUC {region}": t["ratio"], f"{region} p": t["p"]}
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("runs", nargs="+", help="run folders outputs/<name>/<parent run id>")
@@ -98,6 +116,8 @@ def main() -> None:
     print(markdown(pd.DataFrame(rows), digits=3))
     print()
     print(markdown(table[region], digits=3))
+    print()
+    print(markdown(region_pairs(lanes, pairs), digits=3))
     print()
     print(markdown(pick_regions(acquired), digits=2))
     if "random" in names:
