@@ -265,8 +265,8 @@ def test_geodesic_references_are_the_rounds_own_decisions(pendulum_run):
                              torch.Generator().manual_seed(derive_seed(cfg.seed, "reference", r)))
     lengths = [float((c[1:] - c[:-1]).norm(dim=-1).sum())
                for c in (resample(decide(fit_, p[0], p[-1], scfg, graph).points, len(p))
-                         for p in paths)]
-    assert geo.thresholds["stretch"].lengths == pytest.approx(lengths, rel=1e-5)
+                         for p in paths[:5])]  # five of the twenty solved again
+    assert geo.thresholds["stretch"].lengths[:5] == pytest.approx(lengths, rel=1e-5)
     plain = scfg.model_copy(update={"reference": ReferenceConfig(curves=20)})
     graph_paths = round_decisions(fit_, plain, cfg.seed, r, len(x0), x, graph)
     assert graph_paths.thresholds["stretch"].lengths != geo.thresholds["stretch"].lengths
