@@ -74,10 +74,26 @@ def region_pairs(lanes: pd.DataFrame, pairs: list[tuple[str, str]]) -> pd.DataFr
     return pd.DataFrame(rows)
 
 
+def draw(rounds: pd.DataFrame, names: list[str], out: Path) -> None:
+    """The error curves (overall and per region) of every strategy, mean ± std over seeds."""
+    from geoal.plots import error_curves
+
+    r = np.sort(rounds["round"].unique())
+    panels = {}
+    for title, column in [("overall", "test_recon_error")] + [
+            (region, f"test_recon_error_{region}") for region in REGIONS]:
+        panels[title] = {s: rounds[rounds["strategy"] == s].pivot(
+            index="seed", columns="round", values=column)[r].to_numpy() for s in names}
+    fig = error_curves(r, panels, title=f"toy-20: test reconstruction error, mean ± std over "
+                                        f"{rounds['seed'].nunique()} seeds")
+    fig.savefig(out, dpi=110)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("runs", nargs="+", help="run folders outputs/<name>/<parent run id>")
     parser.add_argument("--pairs", nargs="*", help="A/B pairs (default: see the module docstring)")
+    parser.add_argument("--figure", type=Path, help="also draw the error curves of every seed here")
     args = parser.parse_args()
     lanes_dirs = [d for run in args.runs for d in sorted(Path(run).glob("*-seed*"))]
     rounds = pd.concat([pd.read_csv(d / "rounds.csv") for d in lanes_dirs], ignore_index=True)
@@ -93,6 +109,8 @@ def main() -> None:
     acquired = acquired[acquired["seed"].isin(whole)]
     lanes = lane_summary(rounds)
     names = list(dict.fromkeys(lanes["strategy"]))
+    if args.figure:
+        draw(rounds, names, args.figure)
     if args.pairs:
         pairs = [tuple(p.split("/")) for p in args.pairs]
     else:
