@@ -1,10 +1,11 @@
 """Paired comparisons of a pool run's strategies, for the toy report: per pair of strategies the
 AUC and final-error ratios paired by seed (geometric mean), the seeds won, the t-test of the
 per-seed log ratio against 0 and a bootstrap 95 % interval of the ratio (seeds resampled);
-then the per-region means and paired AUC ratios, where the picks landed and every stopping rule judged after the
-fact (`geoal.report.stopping`).
+then the per-region means and paired AUC ratios, where the picks landed and every stopping
+rule judged after the fact (`geoal.report.stopping`); ``--figure`` also draws the error curves.
 
-    .venv/bin/python benchmarks/toy_paired.py outputs/<name>/<parent run id> [--pairs A/B ...]
+    .venv/bin/python benchmarks/toy_paired.py outputs/<name>/<parent run id> [--pairs A/B ...] \
+        [--figure OUT.png]
 
 Without ``--pairs``: each strategy against every baseline (random, max_entropy, max_loss, mf),
 and mf_kcentre and mf_diverse against mf.
@@ -84,7 +85,7 @@ def draw(rounds: pd.DataFrame, names: list[str], out: Path) -> None:
             (region, f"test_recon_error_{region}") for region in REGIONS]:
         panels[title] = {s: rounds[rounds["strategy"] == s].pivot(
             index="seed", columns="round", values=column)[r].to_numpy() for s in names}
-    fig = error_curves(r, panels, title=f"toy-20: test reconstruction error, mean ± std over "
+    fig = error_curves(r, panels, title=f"Test reconstruction error, mean ± std over "
                                         f"{rounds['seed'].nunique()} seeds")
     fig.savefig(out, dpi=110)
 

@@ -33,7 +33,8 @@ Rules are looked up by name in `RULES` (a user's as ``module:ClassName``, `get_r
 
 geoal's rules are calibrated per curve (a deviation from the paper's pointwise τ):
 the profile is divided by its median over in-distribution reference curves of the same model
-(`reference_curves`), so a global rescale of the latent cancels, and the threshold is the
+(`reference_curves`, or the decisions' own geodesics between their ends:
+`geodesic_references`), so a global rescale of the latent cancels, and the threshold is the
 conformal order statistic of the reference curves' maxima (`conformal_threshold`), so that
 ``stream.reference.false_alarm`` is the false-alarm rate per decision, not per point.
 

@@ -241,7 +241,7 @@ def test_geodesic_references_are_the_rounds_own_decisions(pendulum_run):
     from geoal.config import ReferenceConfig
     from geoal.decision import reference_curves
     from geoal.experiments import experiment
-    from geoal.geometry import resample
+    from geoal.geometry import curve_length, resample
     from geoal.seeding import derive_seed
     from geoal.store import DATA
     from geoal.stream import (
@@ -263,9 +263,9 @@ def test_geodesic_references_are_the_rounds_own_decisions(pendulum_run):
     geo = round_decisions(fit_, scfg, cfg.seed, r, len(x0), x, graph)
     paths = reference_curves(fit_.latents[: len(x0)], scfg.reference,
                              torch.Generator().manual_seed(derive_seed(cfg.seed, "reference", r)))
-    lengths = [float((c[1:] - c[:-1]).norm(dim=-1).sum())
-               for c in (resample(decide(fit_, p[0], p[-1], scfg, graph).points, len(p))
-                         for p in paths[:5])]  # five of the twenty solved again
+    lengths = [curve_length(lambda z: z, resample(decide(fit_, p[0], p[-1], scfg, graph).points,
+                                                  len(p)))
+               for p in paths[:5]]  # latent lengths of five of the twenty, solved again
     assert geo.thresholds["stretch"].lengths[:5] == pytest.approx(lengths, rel=1e-5)
     plain = scfg.model_copy(update={"reference": ReferenceConfig(curves=20)})
     graph_paths = round_decisions(fit_, plain, cfg.seed, r, len(x0), x, graph)
