@@ -162,6 +162,14 @@ class TrainConfig(Strict):
     N the round's training points and N₀ the initial data set's, so every round trains the same
     number of epochs (a deviation: the stream loop's demonstrations grow the data by a fifth or
     more per round; the pool's few points change the budget by under 3 %)."""
+    demo_repeats: PositiveInt = 1
+    """How many times each training row beyond the initial data set (a stream run's
+    demonstrations) enters a retraining's data: its mini-batches, its RBF centres and its
+    variance fit; α, τ and the latents are of the data as recorded, each row once. Not in the
+    paper, which trains on the data as recorded: a demonstration moves fastest where it crosses
+    the gap it was asked for (a minimum-jerk time law), so its frames there are a few per degree
+    against the data's tens, and a retraining fits them worst exactly there (measured on the
+    pendulum, docs/reports/decisions.md)."""
     rbf_phase: Literal["joint", "variance"] = "joint"
     """What phase 2 trains: ``joint`` — the RBF weights with the encoder and decoder mean (the
     paper's joint update); ``variance`` — the RBF weights only, encoder and decoder mean frozen

@@ -52,9 +52,10 @@ def fit(cfg: ExperimentConfig, x: torch.Tensor, seed: int, init: IWAE | None = N
 
     ``n_initial``: the first rows of ``x`` that are the initial data set (the rest are
     demonstrations); ``calibration.threshold_data: initial`` computes τ over those only, and
-    ``train.steps_scale: data`` scales the step budget by len(x) / n_initial."""
+    ``train.steps_scale: data`` scales the step budget by len(x) / n_initial and
+    ``train.demo_repeats`` repeats the rest in the training data (`repeated`)."""
     run = scaled_steps(cfg, len(x), n_initial)
-    result = train_iwae(run, x, seed=seed, init=init)
+    result = train_iwae(run, repeated(x, n_initial, cfg.train.demo_repeats), seed=seed, init=init)
     z = result.model.encoder_means(x)  # (N, d)
     calib = calibrate_alpha(result.model, z, cfg.calibration)
     # calibration.alpha_scale ≠ 1 is a deviation from eq. upal (CalibrationConfig.alpha_scale)
@@ -75,6 +76,16 @@ def fit(cfg: ExperimentConfig, x: torch.Tensor, seed: int, init: IWAE | None = N
         "restart_kept": float(result.restart),
     }
     return Fit(model, z, tau, alpha, metrics)
+
+
+def repeated(x: torch.Tensor, n_initial: int | None, repeats: int) -> torch.Tensor:
+    """The training rows of ``x`` (N, D): the first ``n_initial`` once, the rest (a stream run's
+    demonstrations) ``repeats`` times — (n_initial + repeats (N − n_initial), D); ``x`` itself
+    without ``n_initial`` or with ``repeats`` 1. A deviation, named in
+    `geoal.config.TrainConfig.demo_repeats`."""
+    if not n_initial or repeats == 1 or len(x) == n_initial:
+        return x
+    return torch.cat([x, *[x[n_initial:]] * (repeats - 1)])
 
 
 def scaled_steps(cfg: ExperimentConfig, n: int, n_initial: int | None) -> ExperimentConfig:

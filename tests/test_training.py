@@ -181,3 +181,21 @@ def test_steps_scale_data_keeps_the_epochs_of_round_zero(toy_data):
     x = torch.as_tensor(toy_data.train[:750])
     done = fit(cfg, x, seed=0, n_initial=500)
     assert done.metrics["train_steps"] == 75.0  # (30 + 20) × 750 / 500
+
+
+def test_demo_repeats_train_on_each_demonstration_k_times_and_keep_the_recorded_latents(toy_data):
+    from geoal.fit import fit, repeated
+
+    x = torch.as_tensor(toy_data.train[:700])
+    rows = repeated(x, 500, 3)  # the initial 500 once, the 200 demonstrated rows three times
+    assert rows.shape == (500 + 3 * 200, x.shape[1])
+    assert torch.equal(rows[:700], x) and torch.equal(rows[700:900], x[500:])
+    assert torch.equal(rows[900:], x[500:])
+    assert repeated(x, None, 3) is x and repeated(x, 500, 1) is x and repeated(x, 700, 3) is x
+    base = tiny_config(warmup_steps=30, rbf_steps=20, max_retries=0)
+    cfg = base.model_copy(update={"train": base.train.model_copy(update={"demo_repeats": 3})})
+    done = fit(cfg, x, seed=0, n_initial=500)
+    assert done.latents.shape == (700, 2)  # α, τ and the latents: each recorded row once
+    assert torch.allclose(done.latents, done.model.encoder_means(x))
+    plain = fit(base, x, seed=0, n_initial=500)
+    assert not torch.equal(plain.latents, done.latents)  # the repeats changed the training
