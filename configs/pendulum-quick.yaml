@@ -44,8 +44,15 @@
 #   stream.rounds 4 — at 3, float32 seed 4 reaches the limit with a smooth A2A3 flagged (1.71,
 #       4°); at 4 it stops by itself with every pair ≤ 9°: after 4/5 in float32 against 3/5 (seed
 #       3 ends on a smooth A3A4 at 1.04), bf16-mixed 3/5 either way (one thread, AVX-512 EPYC);
-#       a seed that stops earlier trains exactly as at 3. At this config's two threads the
-#       seeds come out otherwise: after 2/5 in float32, 3/5 in bf16-mixed (before 5/5 in both)
+#       a seed that stops earlier trains exactly as at 3. At this config's two threads, each
+#       demonstration trained on once, the seeds come out otherwise: after 2/5 in float32, 3/5
+#       in bf16-mixed (before 5/5 in both)
+#   train.demo_repeats 3 — each retraining trains on every demonstrated frame three times: a
+#       minimum-jerk demonstration crosses its gap at its peak speed (≈ 13 frames per degree per
+#       request there, against the data's 50), and a retraining fitted those frames worst (median
+#       angle error 4–9° in 330–360°, against ≤ 3° elsewhere), where the A4→A1 geodesic then
+#       decoded a 12–14° frame below the threshold; at the config's two threads after 4/5 in
+#       float32 and DEMO_BF16 in bf16-mixed, against 2/5 and 3/5 (docs/reports/decisions.md)
 #   stream.frame_spacing riemannian (the default) — frames at equal length under G, the geodesic
 #       at constant speed
 name: pendulum-quick
@@ -78,6 +85,7 @@ train:
   rbf_steps: 500
   centre_refresh_every: 500
   warm_phases: both
+  demo_repeats: 3
 calibration:
   threshold: quantile
   threshold_quantile: 0.999
