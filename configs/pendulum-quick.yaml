@@ -50,9 +50,9 @@
 #   train.demo_repeats 3 — each retraining trains on every demonstrated frame three times: a
 #       minimum-jerk demonstration crosses its gap at its peak speed (≈ 13 frames per degree per
 #       request there, against the data's 50), and a retraining fitted those frames worst (median
-#       angle error 4–9° in 330–360°, against ≤ 3° elsewhere), where the A4→A1 geodesic then
-#       decoded a 12–14° frame below the threshold; at the config's two threads after 4/5 in
-#       float32 and DEMO_BF16 in bf16-mixed, against 2/5 and 3/5 (docs/reports/decisions.md)
+#       angle error 4–9° in 330–360°, against ≤ 4° elsewhere), where the A4→A1 geodesic then
+#       decoded a blurred 12–14° frame below the threshold; at the config's two threads after
+#       4/5 in float32 and 4/5 in bf16-mixed, against 2/5 and 3/5 (docs/reports/decisions.md)
 #   stream.frame_spacing riemannian (the default) — frames at equal length under G, the geodesic
 #       at constant speed
 name: pendulum-quick
