@@ -50,8 +50,8 @@ calibration:
   threshold_quantile: 0.999
   # narrower RBF kernels, α × 2 of the paper's eq. upal (a deviation), as in panda-quick.yaml,
   # where α × 1 left the after-pattern on 3 of 5 seeds: here before 5/5, after 5/5 at α × 2
-  # (float32, AMD EPYC, one thread, 373–420 s per seed sharing the cores; α × 1 not run on this
-  # machine; docs/reports/decisions.md)
+  # (float32, AMD EPYC, one thread, 373–420 s per seed sharing the cores), and 5/5, 5/5 at the
+  # paper's α × 1 too (bf16-mixed, two threads); docs/reports/decisions.md
   alpha_scale: 2.0
 stream:
   # the paper's rule: max MF > τ. geoal's stretch flagged a transition already learned without
