@@ -31,13 +31,13 @@ from stream_rules import _config  # noqa: E402
 from geoal.experiments import experiment  # noqa: E402
 from geoal.fit import tau_of  # noqa: E402
 from geoal.model import with_alpha  # noqa: E402
-from geoal.store import DATA, DEMOS, RunStore  # noqa: E402
+from geoal.store import DATA, RunStore  # noqa: E402
 from geoal.stream import (  # noqa: E402
     Trajectory,
-    recorded,
     round_data,
     round_decisions,
     round_fit,
+    shown_before,
     trajectories,
 )
 
@@ -52,7 +52,7 @@ def scaled_round(folder: Path, scales: list[float], r: int = 0) -> dict[float, l
     fit_ = round_fit(x0, store, r, x)
     alpha = float(fit_.model.rbf.alpha)  # the run's own (already calibrated and scaled) α
     oracle = experiment(cfg).oracle
-    shown = [d.demo for d in recorded(store.arrays(DEMOS)) if d.round < r]
+    shown = shown_before(store, r)
     out = {}
     for scale in scales:
         with_alpha(fit_.model, alpha * scale)

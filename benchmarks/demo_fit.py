@@ -26,8 +26,8 @@ from stream_rules import _config  # noqa: E402
 
 from geoal.data.pendulum import angle_difference, recover_angle  # noqa: E402
 from geoal.report import markdown  # noqa: E402
-from geoal.store import DATA, DEMOS, RunStore  # noqa: E402
-from geoal.stream import recorded, round_data  # noqa: E402
+from geoal.store import DATA, RunStore  # noqa: E402
+from geoal.stream import round_data, shown_before  # noqa: E402
 
 
 def run_rows(folder: Path, band: float) -> list[dict]:
@@ -36,17 +36,16 @@ def run_rows(folder: Path, band: float) -> list[dict]:
     store = RunStore(folder)
     cfg = _config(store)
     x0 = store.arrays(DATA)["initial"]
-    shown = recorded(store.arrays(DEMOS))
     rows = []
     for r in (r for r in store.fitted_rounds() if r > 0):  # the retrainings
         x = round_data(x0, store, r)  # (N, D) in the order of the round's latents
-        angles = np.concatenate([recover_angle(x0)] + [np.mod(d.demo.states[:, 0], 360.0)
-                                                       for d in shown if d.round < r])
+        angles = np.concatenate([recover_angle(x0)] + [np.mod(d.states[:, 0], 360.0)
+                                                       for d in shown_before(store, r)])
         model = store.load_fit(r, x).model
         with torch.no_grad():
             decoded = torch.cat([model.decoder_mean(model.encoder_means(p)) for p in x.split(4096)])
         error = np.abs(angle_difference(recover_angle(decoded.numpy()), angles))  # (N,) degrees
-        row = {"run": folder.name[:8], "seed": cfg.seed, "precision": cfg.train.precision,
+        row = {"run": folder.name[:8], "seed": cfg.seed, "train.precision": cfg.train.precision,
                "demo repeats": cfg.train.demo_repeats, "round": r, "frames": len(x)}
         for lo in np.arange(0.0, 360.0, band):
             inside = (angles >= lo) & (angles < lo + band)

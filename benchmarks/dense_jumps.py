@@ -23,7 +23,6 @@ from geoal.data.pendulum import angle_difference, recover_angle
 from geoal.geometry import resample
 from geoal.model.iwae import load_model
 from geoal.report import markdown
-from geoal.stream import pairs
 
 
 def steps(frames: np.ndarray) -> tuple[float, float, float]:
@@ -41,13 +40,13 @@ def run_rows(folder: Path, n: int) -> list[dict]:
             continue
         model, _ = load_model(rd / "model.pt")
         saved = np.load(rd / "trajectories.npz")
-        for pair in pairs(4, cyclic=True):
-            framed = steps(saved[f"{pair.name}_frames"])
+        for pair in (k.removesuffix("_points") for k in saved.files if k.endswith("_points")):
+            framed = steps(saved[f"{pair}_frames"])
             with torch.no_grad():
-                dense = model.decoder_mean(resample(torch.as_tensor(saved[f"{pair.name}_points"]), n))
+                dense = model.decoder_mean(resample(torch.as_tensor(saved[f"{pair}_points"]), n))
             fine = steps(dense.numpy())
             rows.append({"run": folder.name[:8], "round": int(rd.name.removeprefix("round-")),
-                         "pair": pair.name, "frame step °": framed[0],
+                         "pair": pair, "frame step °": framed[0],
                          "at": f"{framed[1]:.0f}→{framed[2]:.0f}", "dense step °": fine[0],
                          "dense at": f"{fine[1]:.0f}→{fine[2]:.0f}"})
     return rows

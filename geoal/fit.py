@@ -55,6 +55,8 @@ def fit(cfg: ExperimentConfig, x: torch.Tensor, seed: int, init: IWAE | None = N
     ``train.steps_scale: data`` scales the step budget by len(x) / n_initial and
     ``train.demo_repeats`` repeats the rest in the training data (`repeated`)."""
     run = scaled_steps(cfg, len(x), n_initial)
+    # train.demo_repeats > 1 is a deviation (named in TrainConfig.demo_repeats): the training's
+    # rows repeat the demonstrations; α, τ and the latents below are of x as recorded
     result = train_iwae(run, repeated(x, n_initial, cfg.train.demo_repeats), seed=seed, init=init)
     z = result.model.encoder_means(x)  # (N, d)
     calib = calibrate_alpha(result.model, z, cfg.calibration)

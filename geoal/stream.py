@@ -357,10 +357,16 @@ def round_fit(x0: np.ndarray, store: RunStore, r: int, x: torch.Tensor | None = 
     return store.load_fit(r, round_data(x0, store, r) if x is None else x)
 
 
+def shown_before(store: RunStore, r: int) -> list[Demonstration]:
+    """The demonstrations a stream run recorded before round r, in the order round r trained
+    on them (`round_data`)."""
+    return [d.demo for d in recorded(store.arrays(DEMOS)) if d.round < r]
+
+
 def round_data(x0: np.ndarray, store: RunStore, r: int) -> torch.Tensor:
     """(N, D) the data round r of a stream run trained on: ``x0`` and the demonstrations
-    recorded before r, in the order of its latents."""
-    shown = [d.demo.observations for d in recorded(store.arrays(DEMOS)) if d.round < r]
+    recorded before r (`shown_before`), in the order of its latents."""
+    shown = [d.observations for d in shown_before(store, r)]
     return torch.as_tensor(np.concatenate([x0, *shown]), dtype=torch.float32)
 
 
