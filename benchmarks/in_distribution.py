@@ -1,23 +1,30 @@
-"""False alarms and misses of every decision rule per decision, on many curves of each saved
-pendulum round, not only the four anchor pairs: geodesics between random pairs of the initial
-training images, solved and judged as the loop judges the anchors' (`geoal.stream.trajectories`).
+"""False alarms and misses of every decision rule per decision, on many curves of each round,
+not only the anchor pairs: geodesics between random pairs of the initial training data, solved
+and judged as the loop judges the anchors' (`geoal.stream.trajectory`). Pendulum and Panda.
 
     .venv/bin/python benchmarks/in_distribution.py RUN_FOLDER [RUN_FOLDER ...] \
         [--pairs 30] [--gaps 15] [--csv OUT.csv] [--set KEY=VALUE ...]
+    .venv/bin/python benchmarks/in_distribution.py --train CONFIG --seeds 0 1 2 3 4 \
+        [--set KEY=VALUE ...]
 
-Each RUN_FOLDER is ``outputs/<name>/<parent run id>/`` of a pendulum stream run. In its first and
-last trained round:
+Each RUN_FOLDER is ``outputs/<name>/<parent run id>/`` of a stream run, judged in its first and
+last trained round. ``--train`` trains round 0 of CONFIG afresh per seed (nothing saved) and
+judges it: a training recipe's round 0 compared per decision without running the loop.
 
-* ``--pairs`` *in-distribution* pairs: both images in one range of the data
-  (``data.ranges_deg``), 60–100° apart (the anchors are 80° apart), 5° or more inside the range;
-* in round 0 only, ``--gaps`` *gap* pairs: one image 5–40° before a range's end and one 5–40°
-  after the next range's start, so that the movement between them crosses the gap in the data.
+* ``--pairs`` *in-distribution* pairs per round. Pendulum: both images in one range of the data
+  (``data.ranges_deg``), 60–100° apart (the anchors are 80° apart), 5° or more inside the
+  range. Panda: two configurations of the reaching demonstrations to one target (any two of
+  them, at least 30 % of a reach apart in time).
+* in round 0 only, ``--gaps`` *gap* pairs, whose movement crosses where there are no data.
+  Pendulum: one image 5–40° before a range's end and one 5–40° after the next range's start.
+  Panda: one configuration of a reach to each target (the transition over the wall).
 
-The oracle's verdict on a pair is the decoded movement's largest angle jump per frame
-(the experiment's oracle, ``stream.frames`` frames): more than 10° is bad. A rule's *false
-alarm* is a flagged in-distribution pair the oracle calls smooth; its *miss* a bad pair not
-flagged. The curve-level rules promise at most ``stream.reference.false_alarm`` (α) false alarms
-per decision; the report's targets are ≤ 2α, and ≥ 95 % of the round-0 gap pairs flagged
+The oracle's verdict on a pair (the experiment's oracle on the decoded movement,
+``stream.frames`` frames): the pendulum's largest angle jump per frame above 10° is bad; a
+Panda motion that touches anything (executed in MuJoCo) is bad. A rule's *false alarm* is a
+flagged in-distribution pair the oracle calls good; its *miss* a bad pair not flagged. The
+curve-level rules promise at most ``stream.reference.false_alarm`` (α) false alarms per
+decision; the report's targets are ≤ 2α, and ≥ 95 % of the round-0 gap pairs flagged
 (docs/reports/decisions.md).
 """
 
@@ -35,9 +42,12 @@ import torch
 sys.path.insert(0, str(Path(__file__).parent))
 from stream_rules import SMOOTH_DEG, _config  # noqa: E402
 
+from geoal.config import ExperimentConfig  # noqa: E402
+from geoal.config_loader import load_config  # noqa: E402
 from geoal.data.pendulum import angle_difference, recover_angle  # noqa: E402
 from geoal.decision import BUILTIN  # noqa: E402
 from geoal.experiments import experiment  # noqa: E402
+from geoal.fit import Fit, fit  # noqa: E402
 from geoal.report import markdown  # noqa: E402
 from geoal.store import DATA, RunStore  # noqa: E402
 from geoal.stream import (  # noqa: E402
@@ -46,8 +56,12 @@ from geoal.stream import (  # noqa: E402
     round_decisions,
     round_fit,
     round_graph,
+    shown_before,
     trajectory,
 )
+
+Chosen = list[tuple[int, int, str]]
+"""(i, j, kind) pairs of initial-data rows, kind ``in`` or ``gap``."""
 
 
 def _nearest(angles: np.ndarray, target: float) -> int:
@@ -56,8 +70,8 @@ def _nearest(angles: np.ndarray, target: float) -> int:
 
 
 def sample_pairs(angles: np.ndarray, ranges: list[tuple[float, float]], n_in: int, n_gap: int,
-                 rng: np.random.Generator) -> list[tuple[int, int, str]]:
-    """(i, j, kind) image pairs: ``n_in`` inside one range, ``n_gap`` across a gap (the gap after
+                 rng: np.random.Generator) -> Chosen:
+    """Pendulum image pairs: ``n_in`` inside one range, ``n_gap`` across a gap (the gap after
     range k runs to range k + 1's start, the last range's to the first's)."""
     out = []
     for _ in range(n_in):
@@ -73,73 +87,155 @@ def sample_pairs(angles: np.ndarray, ranges: list[tuple[float, float]], n_in: in
     return out
 
 
-def run_rows(folder: Path, n_in: int, n_gap: int, sets: list[str] = ()) -> list[dict]:
-    """One row per decision of the run's first and last trained round, the run's config
-    changed by ``sets`` (``KEY=VALUE``: decision settings, which training does not read)."""
-    store = RunStore(folder)
-    cfg = _config(store, sets)
-    if cfg.data.kind != "pendulum":
-        raise SystemExit(f"in_distribution: {folder} is a {cfg.data.kind} run; pendulum runs only")
-    x0 = store.arrays(DATA)["initial"]
-    angles = recover_angle(x0)
-    oracle = experiment(cfg).oracle
-    rounds = store.fitted_rounds()
+MIN_REACH_APART = 0.3
+"""Panda in-distribution pairs: the two configurations at least this share of a reach apart."""
+
+
+def sample_reach_pairs(lengths: list[int], targets: list[str], n_in: int, n_gap: int,
+                       rng: np.random.Generator) -> Chosen:
+    """Panda configuration pairs, as rows of the reaching demonstrations concatenated in order
+    (demonstration k has ``lengths[k]`` rows and reaches ``targets[k]``): ``n_in`` from reaches
+    to one target (two demonstrations drawn with replacement, the times in [0, 1] of each at
+    least `MIN_REACH_APART` apart), ``n_gap`` from a reach to each target, in random order."""
+    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+    by_target = {t: [k for k, s in enumerate(targets) if s == t] for t in dict.fromkeys(targets)}
+    names = list(by_target)
+
+    def row(k: int, u: float) -> int:
+        return int(starts[k] + round(u * (lengths[k] - 1)))
+
+    out = []
+    for _ in range(n_in):
+        demos = by_target[names[rng.integers(len(names))]]
+        u = rng.uniform(0.0, 1.0, 2)
+        while abs(u[1] - u[0]) < MIN_REACH_APART:
+            u = rng.uniform(0.0, 1.0, 2)
+        out.append((row(demos[rng.integers(len(demos))], u[0]),
+                    row(demos[rng.integers(len(demos))], u[1]), "in"))
+    for _ in range(n_gap):
+        first, second = rng.permutation(len(names))[:2]
+        out.append((row(rng.choice(by_target[names[first]]), rng.uniform()),
+                    row(rng.choice(by_target[names[second]]), rng.uniform()), "gap"))
+    return out
+
+
+def choose(cfg: ExperimentConfig, exp, x0: np.ndarray, n_in: int, n_gap: int,
+           rng: np.random.Generator) -> Chosen:
+    """The pairs of one round of the experiment ``exp`` (initial data x0 (N0, D))."""
+    if cfg.data.kind == "pendulum":
+        return sample_pairs(recover_angle(x0), list(cfg.data.ranges_deg), n_in, n_gap, rng)
+    if cfg.data.kind == "panda":
+        return sample_reach_pairs([len(d.q) for d in exp.demos], [d.target for d in exp.demos],
+                                  n_in, n_gap, rng)
+    raise SystemExit(f"in_distribution: {cfg.data.kind} is not a stream experiment with an "
+                     "oracle verdict here (pendulum, panda)")
+
+
+def verdict(kind: str, metrics: dict[str, float]) -> tuple[float, bool]:
+    """The oracle's figure of a decoded movement and whether it is bad: the pendulum's largest
+    angle jump per frame (> 10° bad), the Panda's 1 kHz steps in contact (any bad)."""
+    if kind == "pendulum":
+        return metrics["max_angle_jump"], metrics["max_angle_jump"] > SMOOTH_DEG
+    return metrics["contacts"], metrics["contacts"] > 0
+
+
+def round_rows(cfg: ExperimentConfig, exp, fit_: Fit, x0: np.ndarray, x: torch.Tensor, r: int,
+               n_in: int, n_gap: int, shown=(), label: str = "") -> list[dict]:
+    """One row per decision under round r's model ``fit_`` (training data x (N, D), the initial
+    data x0 (N0, D) first): ``n_in`` in-distribution pairs, and ``n_gap`` gap pairs in round 0."""
+    t0 = time.perf_counter()
+    oracle = exp.oracle
+    decisions = round_decisions(fit_, cfg.stream, cfg.seed, r, len(x0), x)
+    rng = np.random.default_rng([cfg.seed, r])
+    chosen = choose(cfg, exp, x0, n_in, n_gap if r == 0 else 0, rng)
+    z = fit_.latents[: len(x0)]  # (N0, d) the initial data's latents
+    graph = round_graph(fit_, torch.stack([z[k] for i, j, _ in chosen for k in (i, j)]), cfg.stream)
     rows = []
-    for r in sorted({rounds[0], rounds[-1]}):
-        t0 = time.perf_counter()
-        x = round_data(x0, store, r)
-        fit_ = round_fit(x0, store, r, x)
-        decisions = round_decisions(fit_, cfg.stream, cfg.seed, r, len(x0), x)
-        rng = np.random.default_rng([cfg.seed, r])
-        chosen = sample_pairs(angles, list(cfg.data.ranges_deg), n_in, n_gap if r == 0 else 0, rng)
-        z = fit_.latents[: len(x0)]  # (N0, d) the initial images' latents
-        graph = round_graph(fit_, torch.stack([z[k] for i, j, _ in chosen for k in (i, j)]),
-                            cfg.stream)
-        for i, j, kind in chosen:  # Pair(i, j): the two images' indices, a label only
-            t = trajectory(fit_, oracle, cfg.stream, decisions, Pair(i, j), z[i], z[j], graph)
-            rows.append({"run": folder.name, "seed": cfg.seed, "round": r, "kind": kind,
-                         "separation": float(abs(angle_difference(angles[j], angles[i]))),
-                         "jump": t.metrics["max_angle_jump"], **t.ratios})
-        print(f"{folder.name[:8]} seed {cfg.seed} round {r}: {len(chosen)} decisions, "
-              f"{time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
+    for i, j, kind in chosen:  # Pair(i, j): the two rows' indices, a label only
+        t = trajectory(fit_, oracle, cfg.stream, decisions, Pair(i, j), z[i], z[j], graph, shown)
+        figure, bad = verdict(cfg.data.kind, t.metrics)
+        rows.append({"run": label, "seed": cfg.seed, "round": r, "kind": kind,
+                     "figure": figure, "bad": bad, **t.ratios})
+    print(f"{label[:8]} seed {cfg.seed} round {r}: {len(chosen)} decisions, "
+          f"{time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
     return rows
 
 
+def run_rows(folder: Path, n_in: int, n_gap: int, sets: list[str] = ()) -> list[dict]:
+    """One row per decision of the saved run's first and last trained round, the run's config
+    changed by ``sets`` (``KEY=VALUE``: decision settings, which training does not read)."""
+    store = RunStore(folder)
+    cfg = _config(store, sets)
+    exp = experiment(cfg)
+    x0 = store.arrays(DATA)["initial"]
+    rounds = store.fitted_rounds()
+    rows = []
+    for r in sorted({rounds[0], rounds[-1]}):
+        x = round_data(x0, store, r)
+        rows += round_rows(cfg, exp, round_fit(x0, store, r, x), x0, x, r, n_in, n_gap,
+                           shown_before(store, r), folder.name)
+    return rows
+
+
+def train_rows(config: str, seed: int, n_in: int, n_gap: int, sets: list[str]) -> list[dict]:
+    """Round 0 of ``config`` trained afresh on ``seed`` (as the loop's round 0), judged."""
+    cfg = load_config(config, [*sets, f"seed={seed}"])
+    exp = experiment(cfg)
+    x0 = exp.initial_data()
+    x = torch.as_tensor(x0, dtype=torch.float32)
+    t0 = time.perf_counter()
+    fit_ = fit(cfg, x, seed)
+    print(f"seed {seed}: round 0 trained in {time.perf_counter() - t0:.0f} s", file=sys.stderr,
+          flush=True)
+    return round_rows(cfg, exp, fit_, x0, x, 0, n_in, n_gap, label=f"train-{seed}")
+
+
 def summary(table: pd.DataFrame, alpha: float) -> pd.DataFrame:
-    """Per rule: smooth in-distribution pairs flagged (false alarms, against α), bad
+    """Per rule: good in-distribution pairs flagged (false alarms, against α), bad
     in-distribution pairs missed, round-0 gap pairs flagged."""
     inside, gap = table[table["kind"] == "in"], table[table["kind"] == "gap"]
-    smooth, bad = inside[inside["jump"] <= SMOOTH_DEG], inside[inside["jump"] > SMOOTH_DEG]
+    good, bad = inside[~inside["bad"]], inside[inside["bad"]]
     out = []
     for rule in (n for n in BUILTIN if n in table):
-        fa = int((smooth[rule] > 1).sum())
+        fa = int((good[rule] > 1).sum())
         out.append({"rule": rule,
-                    "smooth in-distribution flagged": f"{fa}/{len(smooth)}",
-                    "rate": fa / max(len(smooth), 1),
-                    "≤ 2α": fa / max(len(smooth), 1) <= 2 * alpha,
+                    "good in-distribution flagged": f"{fa}/{len(good)}",
+                    "rate": fa / max(len(good), 1),
+                    "≤ 2α": fa / max(len(good), 1) <= 2 * alpha,
                     "bad in-distribution missed": f"{int((bad[rule] <= 1).sum())}/{len(bad)}",
                     "round-0 gaps flagged": f"{int((gap[rule] > 1).sum())}/{len(gap)}",
-                    "largest smooth ratio": float(smooth[rule].max()) if len(smooth) else np.nan,
+                    "largest good ratio": float(good[rule].max()) if len(good) else np.nan,
                     "smallest bad ratio": float(bad[rule].min()) if len(bad) else np.nan})
     return pd.DataFrame(out)
 
 
 def main(argv: list[str]) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("folders", nargs="+", type=Path)
+    parser.add_argument("folders", nargs="*", type=Path)
+    parser.add_argument("--train", metavar="CONFIG", help="train round 0 of CONFIG per seed")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0])
     parser.add_argument("--pairs", type=int, default=30)
     parser.add_argument("--gaps", type=int, default=15)
     parser.add_argument("--csv", type=Path)
     parser.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
-                        help="judge under the run's config changed so (stream.reference.*)")
-    parser.add_argument("--threads", type=int, default=1, help="torch threads")
+                        help="the config changed so (saved runs: stream.reference.* only)")
+    parser.add_argument("--threads", type=int, default=None,
+                        help="torch threads (default: 1 for saved runs, the config's with --train)")
     args = parser.parse_args(argv)
-    torch.set_num_threads(args.threads)
-    table = pd.DataFrame([row for f in args.folders for row in run_rows(f, args.pairs, args.gaps, args.sets)])
+    if bool(args.folders) == bool(args.train):
+        parser.error("give RUN_FOLDERs or --train CONFIG, not both")
+    if args.train:
+        cfg = load_config(args.train, args.sets)
+        torch.set_num_threads(args.threads or cfg.torch_threads or torch.get_num_threads())
+        rows = [row for s in args.seeds for row in train_rows(args.train, s, args.pairs, args.gaps, args.sets)]
+    else:
+        cfg = _config(RunStore(args.folders[0]), args.sets)
+        torch.set_num_threads(args.threads or 1)
+        rows = [row for f in args.folders for row in run_rows(f, args.pairs, args.gaps, args.sets)]
+    table = pd.DataFrame(rows)
     if args.csv:
         table.to_csv(args.csv, index=False)
-    alpha = _config(RunStore(args.folders[0]), args.sets).stream.reference.false_alarm
-    print(markdown(summary(table, alpha), digits=3))
+    print(markdown(summary(table, cfg.stream.reference.false_alarm), digits=3))
 
 
 if __name__ == "__main__":
