@@ -3,18 +3,20 @@ not only the anchor pairs: geodesics between random pairs of the initial trainin
 and judged as the loop judges the anchors' (`geoal.stream.trajectory`). Pendulum and Panda.
 
     .venv/bin/python benchmarks/in_distribution.py RUN_FOLDER [RUN_FOLDER ...] \
-        [--pairs 30] [--gaps 15] [--csv OUT.csv] [--set KEY=VALUE ...]
+        [--pairs 30] [--gaps 15] [--csv OUT.csv] [--set KEY=VALUE ...] [--alpha-scale S]
     .venv/bin/python benchmarks/in_distribution.py --train CONFIG --seeds 0 1 2 3 4 \
         [--set KEY=VALUE ...]
 
 Each RUN_FOLDER is ``outputs/<name>/<parent run id>/`` of a stream run, judged in its first and
-last trained round. ``--train`` trains round 0 of CONFIG afresh per seed (nothing saved) and
+last trained round; ``--alpha-scale S`` judges each round with its saved α × S, τ recomputed (as
+`alpha_scale.py`: the model a run with that ``calibration.alpha_scale`` decides with, where its
+earlier rounds asked for the same demonstrations). ``--train`` trains round 0 of CONFIG afresh per seed (nothing saved) and
 judges it: a training recipe's round 0 compared per decision without running the loop.
 
 * ``--pairs`` *in-distribution* pairs per round. Pendulum: both images in one range of the data
   (``data.ranges_deg``), 60–100° apart (the anchors are 80° apart), 5° or more inside the
-  range. Panda: two configurations of the reaching demonstrations to one target (any two of
-  them, at least 30 % of a reach apart in time).
+  range. Panda: two configurations of one reaching demonstration (one reach, as the pendulum's
+  one range), at least 30 % of its duration apart.
 * in round 0 only, ``--gaps`` *gap* pairs, whose movement crosses where there are no data.
   Pendulum: one image 5–40° before a range's end and one 5–40° after the next range's start.
   Panda: one configuration of a reach to each target (the transition over the wall).
@@ -31,6 +33,7 @@ decision; the report's targets are ≤ 2α, and ≥ 95 % of the round-0 gap pair
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -47,7 +50,8 @@ from geoal.config_loader import load_config  # noqa: E402
 from geoal.data.pendulum import angle_difference, recover_angle  # noqa: E402
 from geoal.decision import BUILTIN  # noqa: E402
 from geoal.experiments import experiment  # noqa: E402
-from geoal.fit import Fit, fit  # noqa: E402
+from geoal.fit import Fit, fit, tau_of  # noqa: E402
+from geoal.model import with_alpha  # noqa: E402
 from geoal.report import markdown  # noqa: E402
 from geoal.store import DATA, RunStore  # noqa: E402
 from geoal.stream import (  # noqa: E402
@@ -94,9 +98,9 @@ MIN_REACH_APART = 0.3
 def sample_reach_pairs(lengths: list[int], targets: list[str], n_in: int, n_gap: int,
                        rng: np.random.Generator) -> Chosen:
     """Panda configuration pairs, as rows of the reaching demonstrations concatenated in order
-    (demonstration k has ``lengths[k]`` rows and reaches ``targets[k]``): ``n_in`` from reaches
-    to one target (two demonstrations drawn with replacement, the times in [0, 1] of each at
-    least `MIN_REACH_APART` apart), ``n_gap`` from a reach to each target, in random order."""
+    (demonstration k has ``lengths[k]`` rows and reaches ``targets[k]``): ``n_in`` inside one
+    reach (its times in [0, 1] at least `MIN_REACH_APART` apart), ``n_gap`` from a reach to each
+    target, in random order."""
     starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
     by_target = {t: [k for k, s in enumerate(targets) if s == t] for t in dict.fromkeys(targets)}
     names = list(by_target)
@@ -106,12 +110,11 @@ def sample_reach_pairs(lengths: list[int], targets: list[str], n_in: int, n_gap:
 
     out = []
     for _ in range(n_in):
-        demos = by_target[names[rng.integers(len(names))]]
+        k = int(rng.integers(len(lengths)))
         u = rng.uniform(0.0, 1.0, 2)
         while abs(u[1] - u[0]) < MIN_REACH_APART:
             u = rng.uniform(0.0, 1.0, 2)
-        out.append((row(demos[rng.integers(len(demos))], u[0]),
-                    row(demos[rng.integers(len(demos))], u[1]), "in"))
+        out.append((row(k, u[0]), row(k, u[1]), "in"))
     for _ in range(n_gap):
         first, second = rng.permutation(len(names))[:2]
         out.append((row(rng.choice(by_target[names[first]]), rng.uniform()),
@@ -161,9 +164,22 @@ def round_rows(cfg: ExperimentConfig, exp, fit_: Fit, x0: np.ndarray, x: torch.T
     return rows
 
 
-def run_rows(folder: Path, n_in: int, n_gap: int, sets: list[str] = ()) -> list[dict]:
+def scaled(fit_: Fit, cfg: ExperimentConfig, n_initial: int, scale: float) -> Fit:
+    """``fit_`` with its model's α × ``scale`` and τ recomputed under it (the model is changed
+    in place)."""
+    if scale == 1.0:
+        return fit_
+    alpha = float(fit_.model.rbf.alpha) * scale
+    with_alpha(fit_.model, alpha)
+    return dataclasses.replace(fit_, alpha=alpha,
+                               tau=tau_of(fit_.model, fit_.latents, cfg, n_initial)[0])
+
+
+def run_rows(folder: Path, n_in: int, n_gap: int, sets: list[str] = (),
+             alpha_scale: float = 1.0) -> list[dict]:
     """One row per decision of the saved run's first and last trained round, the run's config
-    changed by ``sets`` (``KEY=VALUE``: decision settings, which training does not read)."""
+    changed by ``sets`` (``KEY=VALUE``: decision settings, which training does not read), its
+    α × ``alpha_scale``."""
     store = RunStore(folder)
     cfg = _config(store, sets)
     exp = experiment(cfg)
@@ -172,7 +188,8 @@ def run_rows(folder: Path, n_in: int, n_gap: int, sets: list[str] = ()) -> list[
     rows = []
     for r in sorted({rounds[0], rounds[-1]}):
         x = round_data(x0, store, r)
-        rows += round_rows(cfg, exp, round_fit(x0, store, r, x), x0, x, r, n_in, n_gap,
+        fit_ = scaled(round_fit(x0, store, r, x), cfg, len(x0), alpha_scale)
+        rows += round_rows(cfg, exp, fit_, x0, x, r, n_in, n_gap,
                            shown_before(store, r), folder.name)
     return rows
 
@@ -219,6 +236,8 @@ def main(argv: list[str]) -> None:
     parser.add_argument("--csv", type=Path)
     parser.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
                         help="the config changed so (saved runs: stream.reference.* only)")
+    parser.add_argument("--alpha-scale", type=float, default=1.0,
+                        help="saved runs: judge with each round's α × this")
     parser.add_argument("--threads", type=int, default=None,
                         help="torch threads (default: 1 for saved runs, the config's with --train)")
     args = parser.parse_args(argv)
@@ -231,7 +250,8 @@ def main(argv: list[str]) -> None:
     else:
         cfg = _config(RunStore(args.folders[0]), args.sets)
         torch.set_num_threads(args.threads or 1)
-        rows = [row for f in args.folders for row in run_rows(f, args.pairs, args.gaps, args.sets)]
+        rows = [row for f in args.folders for row in run_rows(f, args.pairs, args.gaps, args.sets,
+                                                                args.alpha_scale)]
     table = pd.DataFrame(rows)
     if args.csv:
         table.to_csv(args.csv, index=False)
