@@ -43,17 +43,20 @@ calibration:
   # geodesic cut back through the wall (8.8 × τ)
   threshold: quantile
   threshold_quantile: 0.999
-  # narrower RBF kernels, α × 2 of the paper's eq. upal (a deviation): at α × 1 the geodesic of
-  # seeds 1 and 4 kept crossing a thin high-MF region over the wall, shorter under G than every
-  # demonstration, up to the round limit (after 3/5, a third round did not help); at α × 2
-  # before 5/5, after 5/5 (float32, AMD EPYC, decided again on the saved rounds and seeds 1, 4
-  # run again; α × 3 missed seed 4's round-1 contact at 0.89 τ; docs/reports/decisions.md)
+  # narrower RBF kernels, α × 2 of the paper's eq. upal (a deviation): under mf at α × 1 the
+  # geodesic of seeds 1 and 4 kept crossing a thin high-MF region over the wall, shorter under
+  # G than every demonstration, up to the round limit (after 3/5, a third round did not help);
+  # at α × 2 before 5/5, after 5/5 under mf and under stretch (float32 and bf16-mixed; α × 3
+  # missed seed 4's round-1 contact at 0.89 τ; docs/reports/decisions.md)
   alpha_scale: 2.0
 stream:
-  # the paper's rule: max MF > τ. geoal's stretch flagged a transition already learned without
-  # contact (panda-quick seed 2, float32), which would ask again up to the round limit; mf agreed
-  # with the contact oracle on 7 of 7 decisions, seeds 0–2 (docs/reports/decisions.md)
-  decision: mf
+  # geoal's stretch, calibrated per curve (docs/experiments.md, "Decision rules"). At α × 2
+  # it agrees with the contact oracle on every anchor decision measured, as the paper's mf
+  # does, and per decision it flags far fewer contact-free pairs inside one reach (every
+  # pair across the wall under both); at the paper's α it flagged transitions already
+  # learned without contact. It passes grazing contacts of a reach with the wall that mf
+  # flags. Per seed and per decision: docs/reports/decisions.md ("The Panda per decision")
+  decision: stretch
   rounds: 2
   demo_frames: 4001     # the transition: 4 s at 1 kHz (2 s exceeds Franka's joint velocity limits)
   demos_per_request: 5

@@ -49,15 +49,18 @@ calibration:
   threshold: quantile
   threshold_quantile: 0.999
   # narrower RBF kernels, α × 2 of the paper's eq. upal (a deviation), as in panda-quick.yaml,
-  # where α × 1 left the after-pattern on 3 of 5 seeds: here before 5/5, after 5/5 at α × 2
-  # (float32, AMD EPYC, one thread, 373–420 s per seed sharing the cores), and 5/5, 5/5 at the
-  # paper's α × 1 too (bf16-mixed, two threads); docs/reports/decisions.md
+  # where α × 1 left mf's after-pattern on 3 of 5 seeds; here mf showed before 5/5, after 5/5
+  # at α × 2 and at the paper's α × 1 (float32 one thread; bf16-mixed two threads), and stretch
+  # needs α × 2 (below); docs/reports/decisions.md
   alpha_scale: 2.0
 stream:
-  # the paper's rule: max MF > τ. geoal's stretch flagged a transition already learned without
-  # contact (panda-quick seed 2, float32), which would ask again up to the round limit; mf agreed
-  # with the contact oracle on 7 of 7 decisions, seeds 0–2 (docs/reports/decisions.md)
-  decision: mf
+  # geoal's stretch, calibrated per curve (docs/experiments.md, "Decision rules"). At α × 2
+  # it agrees with the contact oracle on every anchor decision measured, as the paper's mf
+  # does, and per decision it flags far fewer contact-free pairs inside one reach (every
+  # pair across the wall under both); at the paper's α it flagged transitions already
+  # learned without contact. It passes grazing contacts of a reach with the wall that mf
+  # flags. Per seed and per decision: docs/reports/decisions.md ("The Panda per decision")
+  decision: stretch
   rounds: 3
   demo_frames: 4001     # the transition: 4 s at 1 kHz (2 s exceeds Franka's joint velocity limits)
   demos_per_request: 5
