@@ -55,11 +55,11 @@ calibration:
   alpha_scale: 2.0
 stream:
   # geoal's stretch, calibrated per curve (docs/experiments.md, "Decision rules"). At α × 2
-  # it agrees with the contact oracle on every anchor decision measured, as the paper's mf
-  # does, and per decision it flags far fewer contact-free pairs inside one reach (every
-  # pair across the wall under both); at the paper's α it flagged transitions already
-  # learned without contact. It passes grazing contacts of a reach with the wall that mf
-  # flags. Per seed and per decision: docs/reports/decisions.md ("The Panda per decision")
+  # it keeps the before- and after-patterns (one learned transition flagged, bf16-mixed, where
+  # the paper's mf is right) and per decision it flags far fewer contact-free pairs inside one
+  # reach (every pair across the wall under both); at the paper's α it flagged transitions
+  # already learned without contact. It passes grazing contacts of a reach with the wall that
+  # mf flags. Per seed and per decision: docs/reports/decisions.md ("The Panda per decision")
   decision: stretch
   rounds: 3
   demo_frames: 4001     # the transition: 4 s at 1 kHz (2 s exceeds Franka's joint velocity limits)

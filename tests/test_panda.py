@@ -269,9 +269,9 @@ def test_flow_queries_the_transition_retrains_and_logs_every_round(panda_run):
 @pytest.mark.slow
 def test_panda_quick_is_the_papers_before_and_after(tmp_path):
     """configs/panda-quick.yaml, seed 0, the whole loop (≈ 2 min; docs/reports/panda.md):
-    round 0's executed geodesic exceeds τ and presses into the wall; the last round's is
-    within τ (the loop stopped by itself), touches nothing, jerks less and runs closer to the
-    demonstrations; the naive interpolation collides in every round."""
+    round 0's executed geodesic is flagged by the config's rule and presses into the wall; the
+    last round's is not (the loop stopped by itself), touches nothing, jerks less and runs
+    closer to the demonstrations; the naive interpolation collides in every round."""
     from pathlib import Path
 
     from geoal.config_loader import load_config
@@ -285,7 +285,7 @@ def test_panda_quick_is_the_papers_before_and_after(tmp_path):
     rounds = run_stream(cfg, exp.initial_data(), exp.oracle, RunStore(tmp_path), cfg.seed,
                         round_metrics=exp.round_metrics)
     before, after = rounds[0].trajectories[0], rounds[-1].trajectories[0]
-    assert before.max_mf_over_tau > 1 and before.metrics["contacts"] > 0
+    assert before.exceeds and before.metrics["contacts"] > 0
     assert not any(t.exceeds for t in rounds[-1].trajectories) and len(rounds) <= cfg.stream.rounds + 1
     assert after.metrics["contacts"] == 0 and after.metrics["limit_margin"] > 0
     assert after.metrics["jerk"] < before.metrics["jerk"]
