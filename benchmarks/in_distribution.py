@@ -10,8 +10,9 @@ and judged as the loop judges the anchors' (`geoal.stream.trajectory`). Pendulum
 Each RUN_FOLDER is ``outputs/<name>/<parent run id>/`` of a stream run, judged in its first and
 last trained round; ``--alpha-scale S`` judges each round with its saved α × S, τ recomputed (as
 `alpha_scale.py`: the model a run with that ``calibration.alpha_scale`` decides with, where its
-earlier rounds asked for the same demonstrations). ``--train`` trains round 0 of CONFIG afresh per seed (nothing saved) and
-judges it: a training recipe's round 0 compared per decision without running the loop.
+earlier rounds asked for the same demonstrations). ``--train`` trains round 0 of CONFIG afresh
+per seed (nothing saved) and judges it: a training recipe's round 0 compared per decision
+without running the loop.
 
 * ``--pairs`` *in-distribution* pairs per round. Pendulum: both images in one range of the data
   (``data.ranges_deg``), 60–100° apart (the anchors are 80° apart), 5° or more inside the
