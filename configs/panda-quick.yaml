@@ -46,8 +46,9 @@ calibration:
   # narrower RBF kernels, α × 2 of the paper's eq. upal (a deviation): under mf at α × 1 the
   # geodesic of seeds 1 and 4 kept crossing a thin high-MF region over the wall, shorter under
   # G than every demonstration, up to the round limit (after 3/5, a third round did not help);
-  # at α × 2 before 5/5, after 5/5 under mf and under stretch (float32 and bf16-mixed; α × 3
-  # missed seed 4's round-1 contact at 0.89 τ; docs/reports/decisions.md)
+  # at α × 2 before 5/5, after 5/5 under mf (float32 and bf16-mixed) and under stretch in
+  # float32 (bf16-mixed: 5/5, 4/5); α × 3 missed seed 4's round-1 contact at 0.89 τ
+  # (docs/reports/decisions.md)
   alpha_scale: 2.0
 stream:
   # geoal's stretch, calibrated per curve (docs/experiments.md, "Decision rules"). At α × 2
