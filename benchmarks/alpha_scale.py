@@ -18,7 +18,6 @@ from scratch (panda-quick: the demonstrations a request records do not depend on
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 from pathlib import Path
 
@@ -26,11 +25,10 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).parent))
 import pendulum_seeds  # noqa: E402
+from common import at_alpha  # noqa: E402
 from stream_rules import _config  # noqa: E402
 
 from geoal.experiments import experiment  # noqa: E402
-from geoal.fit import tau_of  # noqa: E402
-from geoal.model import with_alpha  # noqa: E402
 from geoal.store import DATA, RunStore  # noqa: E402
 from geoal.stream import (  # noqa: E402
     Trajectory,
@@ -55,9 +53,7 @@ def scaled_round(folder: Path, scales: list[float], r: int = 0) -> dict[float, l
     shown = shown_before(store, r)
     out = {}
     for scale in scales:
-        with_alpha(fit_.model, alpha * scale)
-        scaled = dataclasses.replace(fit_, alpha=alpha * scale,
-                                     tau=tau_of(fit_.model, fit_.latents, cfg, len(x0))[0])
+        scaled = at_alpha(fit_, cfg, len(x0), alpha * scale)
         decisions = round_decisions(scaled, cfg.stream, cfg.seed, r, len(x0), x)
         out[scale] = trajectories(scaled, oracle, cfg.stream, decisions, shown)
     return out

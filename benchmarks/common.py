@@ -1,7 +1,9 @@
-"""Shared by the benchmarks: the trained toy model (trained once, cached under outputs/bench/)."""
+"""Shared by the benchmarks: the trained toy model (trained once, cached under outputs/bench/),
+a stream config's round 0 trained afresh, a saved round at another α, the per-seed tables."""
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import torch
@@ -62,6 +64,32 @@ def stream_fit(name: str):
         p.requires_grad_(False)
     anchors = result.model.encoder_means(torch.as_tensor(exp.oracle.anchor_observations()))
     return cfg, result, anchors
+
+
+def round_zero_fit(config: str, seed: int, sets: list[str] = (), threads: int | None = None):
+    """(config, experiment, initial data x0 (N, D), round 0's `Fit`) of the stream config at
+    ``config`` on ``seed``, trained afresh as the loop's round 0 (nothing saved), at ``threads``
+    torch threads (default: the config's)."""
+    from geoal.experiments import experiment
+    from geoal.fit import fit
+
+    cfg = load_config(config, [*sets, f"seed={seed}"])
+    exp = experiment(cfg)
+    torch.set_num_threads(threads or cfg.torch_threads or torch.get_num_threads())
+    x0 = exp.initial_data()
+    return cfg, exp, x0, fit(cfg, torch.as_tensor(x0, dtype=torch.float32), seed)
+
+
+def at_alpha(fit_, cfg, n_initial: int, alpha: float):
+    """``fit_`` with its model's RBF α (paper eq. upal) set to ``alpha`` (in place) and τ
+    recomputed under it (`geoal.fit.tau_of`; the first ``n_initial`` latents the initial data):
+    the model a run with the matching ``calibration.alpha_scale`` decides with, α being set after
+    training."""
+    from geoal.fit import tau_of
+
+    with_alpha(fit_.model, alpha)
+    return dataclasses.replace(fit_, alpha=alpha,
+                               tau=tau_of(fit_.model, fit_.latents, cfg, n_initial)[0])
 
 
 def run_rounds(run_id: str, script: str):

@@ -41,9 +41,9 @@ def run_rows(folder: Path, band: float) -> list[dict]:
         x = round_data(x0, store, r)  # (N, D) in the order of the round's latents
         angles = np.concatenate([recover_angle(x0)] + [np.mod(d.states[:, 0], 360.0)
                                                        for d in shown_before(store, r)])
-        model = store.load_fit(r, x).model
+        fit_ = store.load_fit(r, x)  # its latents: the encoder means of x
         with torch.no_grad():
-            decoded = torch.cat([model.decoder_mean(model.encoder_means(p)) for p in x.split(4096)])
+            decoded = torch.cat([fit_.model.decoder_mean(z) for z in fit_.latents.split(4096)])
         error = np.abs(angle_difference(recover_angle(decoded.numpy()), angles))  # (N,) degrees
         row = {"run": folder.name[:8], "seed": cfg.seed, "train.precision": cfg.train.precision,
                "demo repeats": cfg.train.demo_repeats, "round": r, "frames": len(x)}

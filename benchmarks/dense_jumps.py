@@ -23,6 +23,7 @@ from geoal.data.pendulum import angle_difference, recover_angle
 from geoal.geometry import resample
 from geoal.model.iwae import load_model
 from geoal.report import markdown
+from geoal.store import TRAJECTORIES, RunStore
 
 
 def steps(frames: np.ndarray) -> tuple[float, float, float]:
@@ -34,18 +35,21 @@ def steps(frames: np.ndarray) -> tuple[float, float, float]:
 
 
 def run_rows(folder: Path, n: int) -> list[dict]:
+    """One row per saved round and pair of the run in ``folder``, decoded at ``n`` points."""
+    store = RunStore(folder)
     rows = []
-    for rd in sorted(folder.glob("round-*"), key=lambda p: int(p.name.removeprefix("round-"))):
-        if not (rd / "trajectories.npz").exists():
+    for r in store.fitted_rounds():
+        rd = store.round_dir(r)
+        if not (rd / f"{TRAJECTORIES}.npz").exists():
             continue
         model, _ = load_model(rd / "model.pt")
-        saved = np.load(rd / "trajectories.npz")
+        saved = np.load(rd / f"{TRAJECTORIES}.npz")
         for pair in (k.removesuffix("_points") for k in saved.files if k.endswith("_points")):
             framed = steps(saved[f"{pair}_frames"])
             with torch.no_grad():
                 dense = model.decoder_mean(resample(torch.as_tensor(saved[f"{pair}_points"]), n))
             fine = steps(dense.numpy())
-            rows.append({"run": folder.name[:8], "round": int(rd.name.removeprefix("round-")),
+            rows.append({"run": folder.name[:8], "round": r,
                          "pair": pair, "frame step °": framed[0],
                          "at": f"{framed[1]:.0f}→{framed[2]:.0f}", "dense step °": fine[0],
                          "dense at": f"{fine[1]:.0f}→{fine[2]:.0f}"})

@@ -34,7 +34,6 @@ decision; the report's targets are ≤ 2α, and ≥ 95 % of the round-0 gap pair
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -44,15 +43,15 @@ import pandas as pd
 import torch
 
 sys.path.insert(0, str(Path(__file__).parent))
-from stream_rules import SMOOTH_DEG, _config  # noqa: E402
+from common import at_alpha, round_zero_fit  # noqa: E402
+from stream_rules import ORACLE_FIGURE, _config, oracle_bad  # noqa: E402
 
 from geoal.config import ExperimentConfig  # noqa: E402
 from geoal.config_loader import load_config  # noqa: E402
 from geoal.data.pendulum import angle_difference, recover_angle  # noqa: E402
 from geoal.decision import BUILTIN  # noqa: E402
 from geoal.experiments import experiment  # noqa: E402
-from geoal.fit import Fit, fit, tau_of  # noqa: E402
-from geoal.model import with_alpha  # noqa: E402
+from geoal.fit import Fit  # noqa: E402
 from geoal.report import markdown  # noqa: E402
 from geoal.store import DATA, RunStore  # noqa: E402
 from geoal.stream import (  # noqa: E402
@@ -135,14 +134,6 @@ def choose(cfg: ExperimentConfig, exp, x0: np.ndarray, n_in: int, n_gap: int,
                      "oracle verdict here (pendulum, panda)")
 
 
-def verdict(kind: str, metrics: dict[str, float]) -> tuple[float, bool]:
-    """The oracle's figure of a decoded movement and whether it is bad: the pendulum's largest
-    angle jump per frame (> 10° bad), the Panda's 1 kHz steps in contact (any bad)."""
-    if kind == "pendulum":
-        return metrics["max_angle_jump"], metrics["max_angle_jump"] > SMOOTH_DEG
-    return metrics["contacts"], metrics["contacts"] > 0
-
-
 def round_rows(cfg: ExperimentConfig, exp, fit_: Fit, x0: np.ndarray, x: torch.Tensor, r: int,
                n_in: int, n_gap: int, shown=(), label: str = "") -> list[dict]:
     """One row per decision under round r's model ``fit_`` (training data x (N, D), the initial
@@ -157,23 +148,12 @@ def round_rows(cfg: ExperimentConfig, exp, fit_: Fit, x0: np.ndarray, x: torch.T
     rows = []
     for i, j, kind in chosen:  # Pair(i, j): the two rows' indices, a label only
         t = trajectory(fit_, oracle, cfg.stream, decisions, Pair(i, j), z[i], z[j], graph, shown)
-        figure, bad = verdict(cfg.data.kind, t.metrics)
         rows.append({"run": label, "seed": cfg.seed, "round": r, "kind": kind,
-                     "figure": figure, "bad": bad, **t.ratios})
+                     "figure": t.metrics[ORACLE_FIGURE[cfg.data.kind]],
+                     "bad": oracle_bad(cfg.data.kind, t.metrics), **t.ratios})
     print(f"{label[:8]} seed {cfg.seed} round {r}: {len(chosen)} decisions, "
           f"{time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
     return rows
-
-
-def scaled(fit_: Fit, cfg: ExperimentConfig, n_initial: int, scale: float) -> Fit:
-    """``fit_`` with its model's α × ``scale`` and τ recomputed under it (the model is changed
-    in place)."""
-    if scale == 1.0:
-        return fit_
-    alpha = float(fit_.model.rbf.alpha) * scale
-    with_alpha(fit_.model, alpha)
-    return dataclasses.replace(fit_, alpha=alpha,
-                               tau=tau_of(fit_.model, fit_.latents, cfg, n_initial)[0])
 
 
 def run_rows(folder: Path, n_in: int, n_gap: int, sets: list[str] = (),
@@ -189,23 +169,23 @@ def run_rows(folder: Path, n_in: int, n_gap: int, sets: list[str] = (),
     rows = []
     for r in sorted({rounds[0], rounds[-1]}):
         x = round_data(x0, store, r)
-        fit_ = scaled(round_fit(x0, store, r, x), cfg, len(x0), alpha_scale)
+        fit_ = round_fit(x0, store, r, x)
+        if alpha_scale != 1.0:
+            fit_ = at_alpha(fit_, cfg, len(x0), float(fit_.model.rbf.alpha) * alpha_scale)
         rows += round_rows(cfg, exp, fit_, x0, x, r, n_in, n_gap,
                            shown_before(store, r), folder.name)
     return rows
 
 
-def train_rows(config: str, seed: int, n_in: int, n_gap: int, sets: list[str]) -> list[dict]:
+def train_rows(config: str, seed: int, n_in: int, n_gap: int, sets: list[str],
+               threads: int | None = None) -> list[dict]:
     """Round 0 of ``config`` trained afresh on ``seed`` (as the loop's round 0), judged."""
-    cfg = load_config(config, [*sets, f"seed={seed}"])
-    exp = experiment(cfg)
-    x0 = exp.initial_data()
-    x = torch.as_tensor(x0, dtype=torch.float32)
     t0 = time.perf_counter()
-    fit_ = fit(cfg, x, seed)
+    cfg, exp, x0, fit_ = round_zero_fit(config, seed, sets, threads)
     print(f"seed {seed}: round 0 trained in {time.perf_counter() - t0:.0f} s", file=sys.stderr,
           flush=True)
-    return round_rows(cfg, exp, fit_, x0, x, 0, n_in, n_gap, label=f"train-{seed}")
+    return round_rows(cfg, exp, fit_, x0, torch.as_tensor(x0, dtype=torch.float32), 0, n_in,
+                      n_gap, label=f"train-{seed}")
 
 
 def summary(table: pd.DataFrame, alpha: float) -> pd.DataFrame:
@@ -246,8 +226,8 @@ def main(argv: list[str]) -> None:
         parser.error("give RUN_FOLDERs or --train CONFIG, not both")
     if args.train:
         cfg = load_config(args.train, args.sets)
-        torch.set_num_threads(args.threads or cfg.torch_threads or torch.get_num_threads())
-        rows = [row for s in args.seeds for row in train_rows(args.train, s, args.pairs, args.gaps, args.sets)]
+        rows = [row for s in args.seeds
+                for row in train_rows(args.train, s, args.pairs, args.gaps, args.sets, args.threads)]
     else:
         cfg = _config(RunStore(args.folders[0]), args.sets)
         torch.set_num_threads(args.threads or 1)

@@ -21,21 +21,16 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).parent))
 import pendulum_seeds  # noqa: E402
+from common import round_zero_fit  # noqa: E402
 
-from geoal.config_loader import load_config  # noqa: E402
 from geoal.decision import BUILTIN  # noqa: E402
-from geoal.experiments import experiment  # noqa: E402
-from geoal.fit import fit  # noqa: E402
 from geoal.stream import round_decisions, trajectories  # noqa: E402
 
 
 def seed_rows(config: str, seed: int, sets: list[str]) -> list[dict]:
-    cfg = load_config(config, [*sets, f"seed={seed}"])
-    exp = experiment(cfg)
-    torch.set_num_threads(cfg.torch_threads or torch.get_num_threads())
-    x = torch.as_tensor(exp.initial_data(), dtype=torch.float32)
     t0 = time.perf_counter()
-    result = fit(cfg, x, seed)
+    cfg, exp, x0, result = round_zero_fit(config, seed, sets)
+    x = torch.as_tensor(x0, dtype=torch.float32)
     decisions = round_decisions(result, cfg.stream, seed, 0, len(x), x)
     trajs = trajectories(result, exp.oracle, cfg.stream, decisions)
     seconds = time.perf_counter() - t0

@@ -36,6 +36,16 @@ from geoal.stream import judge, pairs, recorded, round_data, round_decisions, ro
 IN_RANGE = {"pendulum": {"A1A2", "A3A4"}, "panda": set()}
 """Pairs whose anchors lie in one range of the initial data."""
 SMOOTH_DEG = 10.0
+ORACLE_FIGURE = {"pendulum": "max_angle_jump", "panda": "contacts"}
+"""The oracle's figure of a decoded movement per experiment: the largest angle jump per frame
+(degrees), the 1 kHz steps in contact of the executed motion."""
+
+
+def oracle_bad(kind: str, metrics) -> bool:
+    """The oracle's verdict on a decoded movement's ``metrics``: the pendulum jumps by more than
+    `SMOOTH_DEG` per frame, the Panda touches something."""
+    figure = metrics[ORACLE_FIGURE[kind]]
+    return figure > SMOOTH_DEG if kind == "pendulum" else figure > 0
 
 
 def _config(store: RunStore, sets: list[str] = ()) -> ExperimentConfig:
@@ -95,8 +105,7 @@ def decisions_of(folder: Path, rejudge: bool, sets: list[str] = ()) -> pd.DataFr
         r, pair = int(row["round"]), row["pair"]
         k = names.index(pair) if pair in names else -1
         shown = any(d.pair == k and d.round < r for d in demos)
-        o = oracle.loc[(r, pair)]
-        bad = (o["max_angle_jump"] > SMOOTH_DEG) if kind == "pendulum" else (o["contacts"] > 0)
+        bad = oracle_bad(kind, oracle.loc[(r, pair)])
         rows.append({"config": cfg.name, "seed": cfg.seed, "round": r, "pair": pair,
                      "in_distribution": pair in IN_RANGE.get(kind, set()) or shown,
                      "gap": r == 0 and pair not in IN_RANGE.get(kind, set()),
