@@ -43,6 +43,29 @@ class _Reported(logging.Filter):
 for _name in ("prefect.task_runs", "prefect.flow_runs"):
     logging.getLogger(_name).addFilter(_Reported())
 
+#: Set in a LocalCluster worker's environment (`lane_runner`): marks the process as one whose
+#: scheduler lives in the geoal command that started it.
+LOCAL_WORKER_ENV = "GEOAL_LOCAL_CLUSTER_WORKER"
+
+
+class _ClusterClosing(logging.Filter):
+    """Drops a LocalCluster worker's lines of its cluster closing under it: a heartbeat in
+    flight when the scheduler stops (distributed logs it with a traceback) and its running
+    task cancelled. That scheduler is the geoal command's own, so it stops only when the
+    command closes the cluster, and the command reports why in one line. A worker of a
+    ``runner.address`` cluster keeps all its lines."""
+
+    MESSAGES = ("Failed to communicate with scheduler during heartbeat",
+                "ended with CancelledError")
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not (os.environ.get(LOCAL_WORKER_ENV)
+                    and any(m in record.getMessage() for m in self.MESSAGES))
+
+
+for _name in ("distributed.worker", "distributed.worker.state_machine"):
+    logging.getLogger(_name).addFilter(_ClusterClosing())
+
 
 def setup(cfg: ExperimentConfig) -> ExperimentConfig:
     """A task's entry point (also in a Dask worker process): torch's thread count set once and
@@ -350,7 +373,7 @@ def lane_runner(cfg: ExperimentConfig) -> Iterator[tuple[TaskRunner, ExperimentC
     # the server started
     kwargs = {"n_workers": workers, "threads_per_worker": 1, "processes": True,
               "dashboard_address": ":0", "silence_logs": logging.WARNING,
-              "env": {**os.environ, "PREFECT_API_URL": api}}
+              "env": {**os.environ, "PREFECT_API_URL": api, LOCAL_WORKER_ENV: "1"}}
     log.info("dask LocalCluster: %d workers × %d torch threads", workers, threads)
     task_cfg = cfg.model_copy(update={
         "torch_threads": threads, "train": cfg.train.model_copy(update={"progress_bar": False})})

@@ -5,6 +5,7 @@ lane, and MLflow's sqlite store under concurrent writer processes loses no metri
 from __future__ import annotations
 
 import multiprocessing
+import os
 
 import pandas as pd
 import pytest
@@ -120,3 +121,46 @@ def test_a_local_cluster_does_not_oversubscribe_the_cores(workers, threads, core
     cfg = tiny_config().model_copy(update={"torch_threads": threads,
                                            "runner": RunnerConfig(kind="dask", workers=workers)})
     assert dask_layout(cfg, cores=cores) == expected
+
+
+
+def _closing_lines() -> list[str]:
+    """The lines a Dask worker's loggers let through of a cluster closing under it (the
+    heartbeat's traceback, the cancelled task) and of a memory warning, in this process."""
+    import logging
+
+    from distributed.comm.core import CommClosedError
+
+    seen: list[str] = []
+    handler = logging.Handler(logging.WARNING)
+    handler.emit = lambda record: seen.append(record.getMessage())
+    worker = logging.getLogger("distributed.worker")
+    machine = logging.getLogger("distributed.worker.state_machine")
+    top = logging.getLogger("distributed")  # where both loggers' lines go
+    top.addHandler(handler)
+    try:
+        try:
+            raise CommClosedError("in <TCP (closed) ConnectionPool.heartbeat_worker>")
+        except OSError:
+            worker.exception("Failed to communicate with scheduler during heartbeat.")
+        machine.warning("Async instruction for <Task cancelled name=\"execute('lane_task-1')\"> "
+                        "ended with CancelledError")
+        worker.warning("Worker is at 85% memory usage.")
+    finally:
+        top.removeHandler(handler)
+    return seen
+
+
+def test_a_local_cluster_s_workers_drop_the_lines_of_its_closing_and_no_others(prefect_api):
+    """A worker of the LocalCluster a run starts (its scheduler the command's own) drops the
+    heartbeat traceback and the cancelled-task line of the cluster closing under it, and keeps
+    every other line; a process outside such a cluster (a user's worker) keeps them all."""
+    import flows.common as common
+
+    cfg = tiny_config().model_copy(update={"torch_threads": 1,
+                                           "runner": RunnerConfig(kind="dask", workers=1)})
+    with common.lane_runner(cfg) as (runner, _):
+        (local,) = runner.client.run(_closing_lines).values()
+    assert local == ["Worker is at 85% memory usage."]
+    assert os.environ.get(common.LOCAL_WORKER_ENV) is None
+    assert len(_closing_lines()) == 3
