@@ -29,7 +29,10 @@ def test_configs_survive_the_json_round_trip(path):
 def test_paper_tables_are_carried():
     toy, pend, panda = (load_config(f"configs/{n}.yaml") for n in ("toy", "pendulum", "panda"))
     assert (toy.train.lr, toy.train.n_importance, toy.train.batch_size) == (2e-3, 5, 150)
-    assert (pend.train.lr, pend.train.n_importance, pend.train.batch_size) == (1e-4, 5, 32)
+    # the pendulum's lr and batch deviate from the paper's, which its notes state
+    assert (pend.train.lr, pend.train.n_importance, pend.train.batch_size) == (5e-4, 5, 64)
+    notes = Path("configs/pendulum.yaml").read_text()
+    assert "lr 1e-4, K = 5, batch 32" in notes and "--set train.lr=1e-4" in notes
     assert (panda.train.lr, panda.train.n_importance, panda.train.batch_size) == (5e-4, 15, 150)
     assert (pend.model.decoder, pend.model.decoder_layers, pend.model.decoder_hidden) == (
         "residual", 10, 128)
