@@ -151,6 +151,7 @@ def _closing_lines() -> list[str]:
     return seen
 
 
+@pytest.mark.slow  # beside the Dask fault tests whose output it keeps clean
 def test_a_local_cluster_s_workers_drop_the_lines_of_its_closing_and_no_others(prefect_api):
     """A worker of the LocalCluster a run starts (its scheduler the command's own) drops the
     heartbeat traceback and the cancelled-task line of the cluster closing under it, and keeps
