@@ -123,7 +123,6 @@ def test_a_local_cluster_does_not_oversubscribe_the_cores(workers, threads, core
     assert dask_layout(cfg, cores=cores) == expected
 
 
-
 def _closing_lines() -> list[str]:
     """The lines a Dask worker's loggers let through of a cluster closing under it (the
     heartbeat's traceback, the cancelled task) and of a memory warning, in this process."""
