@@ -87,9 +87,9 @@ def at_alpha(fit_, cfg, n_initial: int, alpha: float):
     training."""
     from geoal.fit import tau_of
 
-    with_alpha(fit_.model, alpha)
-    return dataclasses.replace(fit_, alpha=alpha,
-                               tau=tau_of(fit_.model, fit_.latents, cfg, n_initial)[0])
+    model = with_alpha(fit_.model, alpha)
+    return dataclasses.replace(fit_, alpha=float(model.rbf.alpha),  # as `geoal.fit.fit` records it
+                               tau=tau_of(model, fit_.latents, cfg, n_initial)[0])
 
 
 def run_rounds(run_id: str, script: str):

@@ -26,6 +26,7 @@ import pandas as pd
 import torch
 
 sys.path.insert(0, str(Path(__file__).parent))
+from pendulum_seeds import SMOOTH_DEG  # noqa: E402
 
 from geoal.config import ExperimentConfig  # noqa: E402
 from geoal.decision import BUILTIN  # noqa: E402
@@ -35,7 +36,6 @@ from geoal.stream import judge, pairs, recorded, round_data, round_decisions, ro
 
 IN_RANGE = {"pendulum": {"A1A2", "A3A4"}, "panda": set()}
 """Pairs whose anchors lie in one range of the initial data."""
-SMOOTH_DEG = 10.0
 ORACLE_FIGURE = {"pendulum": "max_angle_jump", "panda": "contacts"}
 """The oracle's figure of a decoded movement per experiment: the largest angle jump per frame
 (degrees), the 1 kHz steps in contact of the executed motion."""
