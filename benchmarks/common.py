@@ -68,16 +68,16 @@ def stream_fit(name: str):
 
 def round_zero_fit(config: str, seed: int, sets: list[str] = (), threads: int | None = None):
     """(config, experiment, initial data x0 (N, D), round 0's `Fit`) of the stream config at
-    ``config`` on ``seed``, trained afresh as the loop's round 0 (nothing saved), at ``threads``
-    torch threads (default: the config's)."""
+    ``config`` on ``seed``, trained afresh as the loop's round 0 (`geoal.stream.initial_fit`,
+    nothing saved), at ``threads`` torch threads (default: the config's)."""
     from geoal.experiments import experiment
-    from geoal.fit import fit
+    from geoal.stream import initial_fit
 
     cfg = load_config(config, [*sets, f"seed={seed}"])
     exp = experiment(cfg)
     torch.set_num_threads(threads or cfg.torch_threads or torch.get_num_threads())
     x0 = exp.initial_data()
-    return cfg, exp, x0, fit(cfg, torch.as_tensor(x0, dtype=torch.float32), seed)
+    return cfg, exp, x0, initial_fit(cfg, torch.as_tensor(x0, dtype=torch.float32), seed)
 
 
 def at_alpha(fit_, cfg, n_initial: int, alpha: float):

@@ -409,6 +409,18 @@ class StreamConfig(Strict):
     """Round r > 0 starts from round r−1's model (trained as ``train.warm_phases`` says) instead
     of training from scratch as the paper does (the default): the latent layout, and with it the
     MF scale, carries over from round to round (docs/reports/decisions.md measures it)."""
+    initial_restarts: PositiveInt = 1
+    """Round-0 trainings from different seeds (the first from the run's seed, the rest derived
+    as ``train.restarts`` derives them); the one whose decisions err least on data-labelled
+    check pairs (`geoal.selection.check_pairs`: pairs inside one part of the initial data
+    should pass, pairs across two parts should be flagged) is kept, the earlier on a tie. Not
+    in the paper, which trains once: model selection by the decision's errors on labels the
+    data give, where the IWAE bound (``train.restarts``) prefers a latent whose geodesics cross
+    from one arc to another (measured, docs/reports/decisions.md). Retrainings start from the
+    kept model where ``warm_start`` is set."""
+    check_pairs: PositiveInt = 20
+    """Check pairs of each kind (inside one part, across two) that judge the round-0 restarts;
+    read only with ``initial_restarts`` > 1."""
     demo_frames: Annotated[int, Field(ge=2)] = 100
     """Frames of one requested demonstration (the movement between the pair's anchors; at
     least 2, its start and its end)."""

@@ -34,7 +34,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import pandas as pd
@@ -56,6 +56,7 @@ from geoal.geometry import (
 from geoal.model import load_model
 from geoal.oracle import Demonstration, Oracle
 from geoal.seeding import derive_seed
+from geoal.selection import CheckPairs, check_pairs, errors
 from geoal.store import DATA, DEMOS, ROUNDS, TRAJECTORIES, RunStore, write_npz
 
 log = logging.getLogger(__name__)
@@ -256,6 +257,47 @@ def trajectory(fit_: Fit, oracle: Oracle, cfg: StreamConfig, decisions: Decision
     frame_mf = np.interp(frame_t, g.t.numpy(), g.mf.numpy())
     return Trajectory(pair, g, fit_.tau, frame_t, frames, frame_mf, decisions.rule,
                       judge(decisions, fit_, g.points, len(g.t)), oracle.measure(frames, shown))
+
+
+def check_errors(fit_: Fit, cfg: StreamConfig, seed: int, x: torch.Tensor,
+                 checks: CheckPairs) -> int:
+    """How many of the check pairs (rows of the training data x (N, D)) round 0's decision
+    under ``fit_`` gets wrong (`geoal.selection.errors`): each pair's geodesic judged as a
+    trajectory is, by the rule and references the round then decides with."""
+    z = fit_.latents  # (N, d)
+    graph = round_graph(fit_, torch.cat([z[checks.first], z[checks.second]]), cfg)
+    decisions = round_decisions(fit_, cfg, seed, 0, len(x), x, graph)
+    flagged = []
+    for i, j in zip(checks.first, checks.second, strict=True):
+        stop.check()
+        g = decide(fit_, z[i], z[j], cfg, graph)
+        flagged.append(judge(decisions, fit_, g.points, len(g.t))[decisions.rule] > 1)
+    return errors(np.array(flagged), checks)
+
+
+def initial_fit(cfg: ExperimentConfig, x: torch.Tensor, seed: int) -> Fit:
+    """Round 0's fit on the initial data x (N, D): one training, or with
+    ``stream.initial_restarts`` > 1 that many from derived seeds, the one with the fewest
+    `check_errors` kept (a deviation, named in `geoal.config.StreamConfig.initial_restarts`).
+    The kept fit's metrics add ``initial_restart`` (its index), ``check_errors`` and the
+    trainings' total ``train_seconds``."""
+    scfg = cfg.stream
+    if scfg.initial_restarts == 1:
+        return fit(cfg, x, seed, n_initial=len(x))
+    checks = check_pairs(x, scfg.check_pairs,
+                         torch.Generator().manual_seed(derive_seed(seed, "check")))
+    fits, errs = [], []
+    for k in range(scfg.initial_restarts):
+        fits.append(fit(cfg, x, seed if k == 0 else derive_seed(seed, "restart", k),
+                        n_initial=len(x)))
+        errs.append(check_errors(fits[-1], scfg, seed, x, checks))
+    kept = int(np.argmin(errs))  # the first of the fewest
+    log.info("round 0: %d restarts err on %s of %d check pairs; kept restart %d",
+             len(fits), ", ".join(map(str, errs)), len(checks.across), kept)
+    seconds = sum(f.metrics["train_seconds"] for f in fits)
+    return replace(fits[kept], metrics={**fits[kept].metrics, "train_seconds": seconds,
+                                        "initial_restart": float(kept),
+                                        "check_errors": float(errs[kept])})
 
 
 @dataclass
@@ -476,9 +518,9 @@ def stream_round(cfg: ExperimentConfig, x0: np.ndarray, oracle: Oracle, store: R
     x = torch.as_tensor(np.concatenate([x0, *(d.demo.observations for d in shown)]), dtype=torch.float32)
     # every round trains from the same seed: rounds differ only by their data (and, warm
     # started — not in the paper, `StreamConfig.warm_start` — by the model they start from)
-    fitted, _ = store.fit_or_load(r, x, lambda: fit(
+    fitted, _ = store.fit_or_load(r, x, lambda: initial_fit(cfg, x, seed) if r == 0 else fit(
         cfg, x, seed, n_initial=len(x0),
-        init=load_model(store.round_dir(r - 1) / "model.pt")[0] if scfg.warm_start and r else None))
+        init=load_model(store.round_dir(r - 1) / "model.pt")[0] if scfg.warm_start else None))
     graph = round_graph(fitted, anchor_latents(fitted, oracle), scfg)  # the decisions' and the references'
     decisions = round_decisions(fitted, scfg, seed, r, len(x0), x, graph)
     trajs = trajectories(fitted, oracle, scfg, decisions, [d.demo for d in shown], graph)

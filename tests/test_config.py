@@ -33,6 +33,7 @@ def test_paper_tables_are_carried():
     assert (pend.train.lr, pend.train.n_importance, pend.train.batch_size) == (5e-4, 5, 64)
     notes = Path("configs/pendulum.yaml").read_text()
     assert "lr 1e-4, K = 5, batch 32" in notes and "--set train.lr=1e-4" in notes
+    assert pend.stream.initial_restarts == 3 and "--set stream.initial_restarts=1" in notes
     assert (panda.train.lr, panda.train.n_importance, panda.train.batch_size) == (5e-4, 15, 150)
     assert (pend.model.decoder, pend.model.decoder_layers, pend.model.decoder_hidden) == (
         "residual", 10, 128)
