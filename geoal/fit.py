@@ -33,7 +33,9 @@ class Fit:
     """The round's other scalars: train_neg_bound, train_recon_mse, alpha_residual, n_train,
     train_steps (both phases' steps, `scaled_steps`), train_seconds, attempts, training_failed,
     restart_kept, tau_mean_std (the paper's τ over all training latents, whatever rule gave
-    tau; a pool round prepends its test errors)."""
+    tau; a pool round prepends its test errors; round 0 of a stream run with
+    ``stream.initial_restarts`` > 1 adds initial_restart and check_errors,
+    `geoal.stream.initial_fit`)."""
 
     def record(self) -> dict[str, float]:
         """Every scalar of the fit, τ and α first: what metrics.json and rounds.csv hold."""

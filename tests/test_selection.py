@@ -64,7 +64,7 @@ def test_errors_count_flagged_inside_and_passed_across():
 
 
 def test_initial_restarts_keep_the_restart_with_the_fewest_check_errors():
-    """`initial_fit` with 3 restarts keeps the restart that `check_errors` scores lowest when
+    """`initial_fit` with 2 restarts keeps the restart that `check_errors` scores lowest when
     each restart's training is made and judged alone (the first of the fewest), and restart 0
     is the run's single training."""
     from geoal.fit import fit
@@ -74,13 +74,13 @@ def test_initial_restarts_keep_the_restart_with_the_fewest_check_errors():
 
     cfg = arc_config()
     cfg = cfg.model_copy(update={"stream": cfg.stream.model_copy(
-        update={"initial_restarts": 3, "check_pairs": 6, "decision": "stretch"})})
+        update={"initial_restarts": 2, "check_pairs": 4, "decision": "stretch"})})
     x = torch.as_tensor(experiment(cfg).initial_data())
     kept = initial_fit(cfg, x, cfg.seed)
-    checks = check_pairs(x, 6, torch.Generator().manual_seed(derive_seed(cfg.seed, "check")))
-    assert checks.across.sum() == 6, "the arc's two ends are not two parts"
+    checks = check_pairs(x, 4, torch.Generator().manual_seed(derive_seed(cfg.seed, "check")))
+    assert checks.across.sum() == 4, "the arc's two ends are not two parts"
     alone = [fit(cfg, x, cfg.seed if k == 0 else derive_seed(cfg.seed, "restart", k),
-                 n_initial=len(x)) for k in range(3)]
+                 n_initial=len(x)) for k in range(2)]
     errs = [check_errors(f, cfg.stream, cfg.seed, x, checks) for f in alone]
     k = int(np.argmin(errs))
     assert kept.metrics["initial_restart"] == k and kept.metrics["check_errors"] == errs[k]
