@@ -77,17 +77,18 @@ def check_pairs(x: torch.Tensor, n_pairs: int, generator: torch.Generator, nodes
         rows = members[part]
         return int(pick[rows[int(torch.randint(len(rows), (1,), generator=generator))]])
 
-    first, second, across = [], [], []
+    pairs = []  # (first row, second row, across)
     for _ in range(n_pairs):  # inside one part, the part drawn by its size
         p = int(torch.multinomial(weights, 1, generator=generator))
         a = member(p)
-        while (b := member(p)) == a:
+        while (b := member(p)) == a:  # two distinct rows (the part has at least two)
             pass
-        first.append(a), second.append(b), across.append(False)
+        pairs.append((a, b, False))
     if len(big) > 1:
         for _ in range(n_pairs):  # across two parts, both drawn by their sizes
             p, q = torch.multinomial(weights, 2, generator=generator).tolist()
-            first.append(member(p)), second.append(member(q)), across.append(True)
+            pairs.append((member(p), member(q), True))
+    first, second, across = zip(*pairs, strict=True)
     return CheckPairs(np.array(first), np.array(second), np.array(across))
 
 
