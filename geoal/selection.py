@@ -68,8 +68,8 @@ def check_pairs(x: torch.Tensor, n_pairs: int, generator: torch.Generator, nodes
     sizes = np.bincount(label)
     big = np.flatnonzero((sizes >= min_part * len(pick)) & (sizes >= 2))
     if not len(big):
-        raise ValueError(f"check_pairs: no part of the data holds {min_part:.0%} of the "
-                         f"{len(pick)} nodes")
+        raise ValueError(f"check_pairs: no part of the data holds two and {min_part:.0%} of "
+                         f"the {len(pick)} observations drawn")
     members = [np.flatnonzero(label == p) for p in big]
     weights = torch.as_tensor(sizes[big], dtype=torch.float64)
 

@@ -284,8 +284,13 @@ def initial_fit(cfg: ExperimentConfig, x: torch.Tensor, seed: int) -> Fit:
     scfg = cfg.stream
     if scfg.initial_restarts == 1:
         return fit(cfg, x, seed, n_initial=len(x))
-    checks = check_pairs(x, scfg.check_pairs,
-                         torch.Generator().manual_seed(derive_seed(seed, "check")))
+    try:  # before any training, so that nothing of round 0 is written
+        checks = check_pairs(x, scfg.check_pairs,
+                             torch.Generator().manual_seed(derive_seed(seed, "check")))
+    except ValueError as e:
+        raise ConfigError(f"stream.initial_restarts: {scfg.initial_restarts} restarts are judged "
+                          f"on check pairs of the initial data, which has none ({e}); train "
+                          "once with --set stream.initial_restarts=1") from e
     fits, errs = [], []
     for k in range(scfg.initial_restarts):
         fits.append(fit(cfg, x, seed if k == 0 else derive_seed(seed, "restart", k),

@@ -91,3 +91,17 @@ def test_initial_restarts_keep_the_restart_with_the_fewest_check_errors():
     assert all(torch.equal(v, alone[0].model.state_dict()[n])
                for n, v in single.model.state_dict().items())
     assert "initial_restart" not in single.metrics
+
+
+def test_restarts_without_check_pairs_refuse_before_training(tmp_path):
+    """Data in which no part holds two observations to pair (here one observation): one clear
+    message naming the setting and the fix, before anything trains."""
+    from geoal.errors import ConfigError
+    from geoal.stream import initial_fit
+    from tests.test_experiments import arc_config
+
+    cfg = arc_config()
+    cfg = cfg.model_copy(update={"stream": cfg.stream.model_copy(update={"initial_restarts": 2})})
+    with pytest.raises(ConfigError, match="stream.initial_restarts=1"):
+        initial_fit(cfg, torch.zeros(1, 2), 0)
+
