@@ -77,7 +77,7 @@ def main(argv: list[str]) -> None:
         args.config, s, args.restarts, args.sets, args.pairs, args.gaps)])
     if args.csv:
         table.to_csv(args.csv, index=False)
-    print(markdown(table, digits=1))
+    print(markdown(table, digits=4))
 
 
 if __name__ == "__main__":
