@@ -73,8 +73,10 @@ def test_initial_restarts_keep_the_restart_with_the_fewest_check_errors():
     from tests.test_experiments import arc_config, experiment
 
     cfg = arc_config()
-    cfg = cfg.model_copy(update={"stream": cfg.stream.model_copy(
-        update={"initial_restarts": 2, "check_pairs": 4, "decision": "stretch"})})
+    cfg = cfg.model_copy(update={  # half the arc's steps: the choice, not the fit, is tested
+        "train": cfg.train.model_copy(update={"warmup_steps": 100, "rbf_steps": 50}),
+        "stream": cfg.stream.model_copy(
+            update={"initial_restarts": 2, "check_pairs": 4, "decision": "stretch"})})
     x = torch.as_tensor(experiment(cfg).initial_data())
     kept = initial_fit(cfg, x, cfg.seed)
     checks = check_pairs(x, 4, torch.Generator().manual_seed(derive_seed(cfg.seed, "check")))
