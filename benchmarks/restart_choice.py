@@ -28,9 +28,8 @@ from geoal.experiments import experiment  # noqa: E402
 from geoal.fit import fit  # noqa: E402
 from geoal.model.training import training_bound  # noqa: E402
 from geoal.report import markdown  # noqa: E402
-from geoal.seeding import derive_seed  # noqa: E402
-from geoal.selection import check_pairs  # noqa: E402
-from geoal.stream import check_errors  # noqa: E402
+from geoal.seeding import restart_seed  # noqa: E402
+from geoal.stream import check_errors, initial_check_pairs  # noqa: E402
 
 
 def seed_rows(config: str, seed: int, restarts: int, sets: list[str], n_in: int, n_gap: int,
@@ -41,11 +40,10 @@ def seed_rows(config: str, seed: int, restarts: int, sets: list[str], n_in: int,
     exp = experiment(cfg)
     x0 = exp.initial_data()
     x = torch.as_tensor(x0, dtype=torch.float32)
-    checks = check_pairs(x, cfg.stream.check_pairs,  # the pairs `initial_fit` draws
-                         torch.Generator().manual_seed(derive_seed(seed, "check")))
+    checks = initial_check_pairs(x, cfg.stream, seed)  # the pairs `initial_fit` draws
     rows = []
     for k in range(restarts):
-        f = fit(cfg, x, seed if k == 0 else derive_seed(seed, "restart", k), n_initial=len(x))
+        f = fit(cfg, x, restart_seed(seed, k), n_initial=len(x))
         table = pd.DataFrame(round_rows(cfg, exp, f, x0, x, 0, n_in, n_gap, label=f"{seed}/{k}"))
         inside, gap = table[table["kind"] == "in"], table[table["kind"] == "gap"]
         good = inside[~inside["bad"]]

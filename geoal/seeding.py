@@ -15,3 +15,10 @@ def derive_seed(seed: int, *keys: object) -> int:
         return seed
     blob = repr((seed, *keys)).encode()
     return int.from_bytes(hashlib.sha256(blob).digest()[:4], "little") & 0x7FFFFFFF
+
+
+def restart_seed(seed: int, k: int) -> int:
+    """The seed of restart ``k`` of a training from ``seed``: ``seed`` itself for the first,
+    derived for the rest (``train.restarts`` and ``stream.initial_restarts`` alike, so both
+    train the same models and differ only in which they keep)."""
+    return seed if k == 0 else derive_seed(seed, "restart", k)

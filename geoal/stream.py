@@ -55,7 +55,7 @@ from geoal.geometry import (
 )
 from geoal.model import load_model
 from geoal.oracle import Demonstration, Oracle
-from geoal.seeding import derive_seed
+from geoal.seeding import derive_seed, restart_seed
 from geoal.selection import CheckPairs, check_pairs, errors
 from geoal.store import DATA, DEMOS, ROUNDS, TRAJECTORIES, RunStore, write_npz
 
@@ -275,6 +275,22 @@ def check_errors(fit_: Fit, cfg: StreamConfig, seed: int, x: torch.Tensor,
     return errors(np.array(flagged), checks)
 
 
+def initial_check_pairs(x: torch.Tensor, cfg: StreamConfig, seed: int) -> CheckPairs:
+    """The check pairs (`geoal.selection.check_pairs`, ``cfg.check_pairs`` of each kind) that
+    judge round 0's restarts on the initial data x (N, D), drawn from the run's ``seed``.
+
+    Raises:
+        ConfigError: the data have no part to pair, with the fix.
+    """
+    try:
+        return check_pairs(x, cfg.check_pairs,
+                           torch.Generator().manual_seed(derive_seed(seed, "check")))
+    except ValueError as e:
+        raise ConfigError(f"stream.initial_restarts: {cfg.initial_restarts} restarts are judged "
+                          f"on check pairs of the initial data, which has none ({e}); train "
+                          "once with --set stream.initial_restarts=1") from e
+
+
 def initial_fit(cfg: ExperimentConfig, x: torch.Tensor, seed: int) -> Fit:
     """Round 0's fit on the initial data x (N, D): one training, or with
     ``stream.initial_restarts`` > 1 that many from derived seeds, the one with the fewest
@@ -284,17 +300,10 @@ def initial_fit(cfg: ExperimentConfig, x: torch.Tensor, seed: int) -> Fit:
     scfg = cfg.stream
     if scfg.initial_restarts == 1:
         return fit(cfg, x, seed, n_initial=len(x))
-    try:  # before any training, so that nothing of round 0 is written
-        checks = check_pairs(x, scfg.check_pairs,
-                             torch.Generator().manual_seed(derive_seed(seed, "check")))
-    except ValueError as e:
-        raise ConfigError(f"stream.initial_restarts: {scfg.initial_restarts} restarts are judged "
-                          f"on check pairs of the initial data, which has none ({e}); train "
-                          "once with --set stream.initial_restarts=1") from e
+    checks = initial_check_pairs(x, scfg, seed)  # before any training: nothing half-written
     fits, errs = [], []
     for k in range(scfg.initial_restarts):
-        fits.append(fit(cfg, x, seed if k == 0 else derive_seed(seed, "restart", k),
-                        n_initial=len(x)))
+        fits.append(fit(cfg, x, restart_seed(seed, k), n_initial=len(x)))
         errs.append(check_errors(fits[-1], scfg, seed, x, checks))
     kept = int(np.argmin(errs))  # the first of the fewest
     log.info("round 0: %d restarts err on %s of %d check pairs; kept restart %d",

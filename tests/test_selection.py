@@ -64,27 +64,28 @@ def test_errors_count_flagged_inside_and_passed_across():
 
 
 def test_initial_restarts_keep_the_restart_with_the_fewest_check_errors():
-    """`initial_fit` with 2 restarts keeps the restart that `check_errors` scores lowest when
+    """`initial_fit` with 3 restarts keeps the restart that `check_errors` scores lowest when
     each restart's training is made and judged alone (the first of the fewest), and restart 0
-    is the run's single training."""
+    is the run's single training. The arc trained 30 + 15 steps and judged by `mf` gives its
+    restarts different scores, so keeping the first restart would fail."""
     from geoal.fit import fit
-    from geoal.seeding import derive_seed
-    from geoal.stream import check_errors, initial_fit
+    from geoal.seeding import restart_seed
+    from geoal.stream import check_errors, initial_check_pairs, initial_fit
     from tests.test_experiments import arc_config, experiment
 
     cfg = arc_config()
-    cfg = cfg.model_copy(update={  # half the arc's steps: the choice, not the fit, is tested
-        "train": cfg.train.model_copy(update={"warmup_steps": 100, "rbf_steps": 50}),
+    cfg = cfg.model_copy(update={  # short trainings: the choice, not the fit, is tested
+        "train": cfg.train.model_copy(update={"warmup_steps": 30, "rbf_steps": 15}),
         "stream": cfg.stream.model_copy(
-            update={"initial_restarts": 2, "check_pairs": 4, "decision": "stretch"})})
+            update={"initial_restarts": 3, "check_pairs": 4, "decision": "mf"})})
     x = torch.as_tensor(experiment(cfg).initial_data())
     kept = initial_fit(cfg, x, cfg.seed)
-    checks = check_pairs(x, 4, torch.Generator().manual_seed(derive_seed(cfg.seed, "check")))
+    checks = initial_check_pairs(x, cfg.stream, cfg.seed)
     assert checks.across.sum() == 4, "the arc's two ends are not two parts"
-    alone = [fit(cfg, x, cfg.seed if k == 0 else derive_seed(cfg.seed, "restart", k),
-                 n_initial=len(x)) for k in range(2)]
+    alone = [fit(cfg, x, restart_seed(cfg.seed, k), n_initial=len(x)) for k in range(3)]
     errs = [check_errors(f, cfg.stream, cfg.seed, x, checks) for f in alone]
     k = int(np.argmin(errs))
+    assert k > 0, f"restart 0 scores lowest ({errs}): the choice is not exercised"
     assert kept.metrics["initial_restart"] == k and kept.metrics["check_errors"] == errs[k]
     state = kept.model.state_dict()
     assert all(torch.equal(state[n], alone[k].model.state_dict()[n]) for n in state)

@@ -41,7 +41,7 @@ from geoal import stop
 from geoal.config import ExperimentConfig, TrainConfig
 from geoal.machine import resolve_device, resolve_precision
 from geoal.model.iwae import IWAE, reconstruction_error
-from geoal.seeding import derive_seed
+from geoal.seeding import derive_seed, restart_seed
 
 log = logging.getLogger(__name__)
 
@@ -305,7 +305,7 @@ def train_iwae(
     t0 = time.perf_counter()
     results, bounds = [], []
     for restart in range(cfg.train.restarts):  # model selection when > 1 (named in TrainConfig)
-        s = seed if restart == 0 else derive_seed(seed, "restart", restart)
+        s = restart_seed(seed, restart)
         results.append(_with_retries(cfg, x_train, s, init, fabric))
         bounds.append(training_bound(results[-1].model, x_train, cfg.train.n_importance, seed)
                       if cfg.train.restarts > 1 else float("nan"))
